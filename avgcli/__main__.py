@@ -1,0 +1,3 @@
+from avgcli.cli.main import main
+
+main()

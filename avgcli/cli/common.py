@@ -1,0 +1,131 @@
+"""What every command shares: error reporting, JSON output, progress bars, common options."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from avgcli.errors import AvgError
+
+console = Console(stderr=True, highlight=False)
+out = Console(highlight=False, soft_wrap=True)
+
+_state: dict[str, bool] = {"debug": False}
+
+# -- shared options ------------------------------------------------------------------------
+DatasetOpt = Annotated[
+    Path,
+    typer.Option(
+        "--dataset", "-d", help="Data set folder (holds manifest.json).", show_default=True
+    ),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed (default: manifest's).")]
+DriverOpt = Annotated[
+    str | None,
+    typer.Option("--driver", help="Driver name (see `avg drivers`; default: manifest's)."),
+]
+DriverOptsOpt = Annotated[
+    list[str] | None,
+    typer.Option("--driver-opt", help="Driver option key=value (repeatable)."),
+]
+DeviceOpt = Annotated[str, typer.Option("--device", help="Torch device: cpu or cuda.")]
+
+
+def set_debug(value: bool) -> None:
+    _state["debug"] = value
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    console.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+@contextlib.contextmanager
+def handle_errors() -> Iterator[None]:
+    """Turn any error into one line on stderr and a non-zero exit; ``--debug`` re-raises."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except AvgError as e:
+        if _state["debug"]:
+            raise
+        fail(str(e), e.exit_code)
+    except KeyboardInterrupt:
+        if _state["debug"]:
+            raise
+        fail("interrupted", 130)
+    except Exception as e:
+        if _state["debug"]:
+            raise
+        fail(f"{type(e).__name__}: {e} (run `avg --debug ...` for the traceback)", 1)
+
+
+def print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")
+    sys.stdout.flush()
+
+
+def pin_threads() -> None:
+    """Small torch models run fastest on one thread here; AVG_THREADS overrides."""
+    n = int(os.environ.get("AVG_THREADS", "1"))
+    try:
+        import torch
+
+        torch.set_num_threads(max(1, n))
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+@contextlib.contextmanager
+def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, int, str], None]]:
+    """A rich progress bar on stderr, fed by ``update(done, total, description)``.
+
+    The bar appears at the first update, so a command that fails its input checks prints
+    only its error line.
+    """
+    if not enabled:
+        yield lambda done, total, desc: None
+        return
+    bar = Progress(
+        TextColumn("[bold]{task.fields[label]}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
+    task = bar.add_task("", total=None, label=label)
+    started = False
+
+    def update(done: int, total: int, desc: str) -> None:
+        nonlocal started
+        if not started:
+            bar.start()
+            started = True
+        bar.update(task, completed=done, total=total, description=desc)
+
+    try:
+        yield update
+    finally:
+        if started:
+            bar.stop()

@@ -1,0 +1,65 @@
+"""The ``avg`` command line: a thin layer over the pipeline steps in :mod:`avgcli.pipeline`."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from avgcli import __version__
+from avgcli.cli import (
+    build_dataset,
+    drivers,
+    eval_offline,
+    init,
+    record,
+    run_task,
+    train_audio,
+    train_grounding,
+)
+from avgcli.cli.common import out, set_debug
+
+app = typer.Typer(
+    name="avg",
+    help="Audio-visual grounding of referring expressions for robotic manipulation.\n\n"
+    "Pipeline: record -> build-dataset -> train-audio / train-grounding -> eval-offline -> "
+    "run-task. Every step reads and writes the data set's manifest.json.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"avg {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    set_debug(debug)
+
+
+app.command("init")(init.command)
+app.command("record")(record.command)
+app.command("build-dataset")(build_dataset.command)
+app.command("train-audio")(train_audio.command)
+app.command("train-grounding")(train_grounding.command)
+app.command("eval-offline")(eval_offline.command)
+app.command("run-task")(run_task.command)
+app.command("drivers")(drivers.command)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

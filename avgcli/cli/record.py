@@ -1,0 +1,107 @@
+"""``avg record``: audio takes from a held bottle, or scene snapshots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from avgcli.cli.common import (
+    DatasetOpt,
+    DriverOpt,
+    DriverOptsOpt,
+    JsonOpt,
+    SeedOpt,
+    console,
+    handle_errors,
+    print_json,
+    progress_bar,
+)
+from avgcli.drivers.registry import parse_options
+from avgcli.errors import UsageError
+from avgcli.pipeline.record import RecordConfig, RecordResult, run_record
+
+
+def parse_fill(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return float(lo), float(hi)
+    except ValueError:
+        raise UsageError(f"--fill {text!r} is not LOW:HIGH, e.g. --fill 0.2:0.8") from None
+
+
+def summary(result: RecordResult) -> None:
+    state = "interrupted" if result.interrupted else "failed" if result.failed else "done"
+    rate = result.audio_seconds / result.seconds if result.seconds > 0 else 0.0
+    extra = f", {result.audio_seconds:.0f} s of audio ({rate:.0f}x real time)" if rate else ""
+    console.print(
+        f"record {state}: {len(result.written)} written, {result.skipped} skipped "
+        f"in {result.seconds:.1f} s{extra} -> {result.dataset}"
+    )
+
+
+def command(
+    obj: Annotated[
+        list[str] | None, typer.Option("--object", "-o", help="Content to record (repeatable).")
+    ] = None,
+    action: Annotated[
+        list[str] | None, typer.Option("--action", "-a", help="Action (repeatable; default: all).")
+    ] = None,
+    all_: Annotated[
+        bool, typer.Option("--all", help="Every content x action with the manifest's takes.")
+    ] = False,
+    takes: Annotated[
+        int | None, typer.Option("--takes", "-n", help="Takes per content x action.")
+    ] = None,
+    fill: Annotated[
+        str | None, typer.Option("--fill", help="Fill range LOW:HIGH, fractions (default 0.2:0.8).")
+    ] = None,
+    scene: Annotated[
+        int | None, typer.Option("--scene", help="Capture scenes of this type (1-6) instead.")
+    ] = None,
+    count: Annotated[
+        int | None, typer.Option("--count", help="With --scene: how many (default: manifest's).")
+    ] = None,
+    dataset: DatasetOpt = Path("datasets/paper"),
+    driver: DriverOpt = None,
+    driver_opt: DriverOptsOpt = None,
+    seed: SeedOpt = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Re-record items that exist.")
+    ] = False,
+    json_: JsonOpt = False,
+) -> None:
+    """Record audio takes (--object/--action or --all) or scene snapshots (--scene N).
+
+    Finished takes are kept and skipped on re-run; Ctrl-C saves what is done.
+    """
+    with handle_errors():
+        if scene is not None and (obj or all_):
+            raise UsageError("--scene captures scenes; drop --object/--all or drop --scene")
+        cfg = RecordConfig(
+            dataset=dataset,
+            objects=list(obj or []),
+            actions=list(action or []),
+            all=all_,
+            takes=takes,
+            fill=parse_fill(fill) if fill is not None else None,
+            scene=scene,
+            count=count,
+            driver=driver,
+            driver_options=parse_options(list(driver_opt or [])),
+            seed=seed,
+            overwrite=overwrite,
+        )
+        with progress_bar("record", enabled=True) as update:
+            result = run_record(cfg, progress=update)
+        summary(result)
+        if json_:
+            print_json(result.to_json())
+        if result.interrupted:
+            raise typer.Exit(130)
+        if result.failed:
+            console.print(f"[bold red]error:[/] driver fault: {result.failed}")
+            raise typer.Exit(1)

@@ -1,0 +1,246 @@
+"""The simulator driver: a virtual robot cell with physically informed sound and RGB-D scenes.
+
+Everything is deterministic for a seed: a take is fixed by (seed, contents, take, action),
+a scene by (seed, scene type), a capture by the scene and how often the world changed.
+
+Options (``--driver-opt key=value``):
+    preset: sound preset, ``lab`` (default) or ``clean`` (see docs/sim.md).
+    render: render style, ``default`` or ``clean`` (no lighting/sensor noise).
+    fail_after: raise :class:`DriverError` on the N-th motion command (fault injection).
+    timeout_after: raise :class:`DriverTimeout` on the N-th motion command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from avgcli.drivers.base import (
+    ActionSpec,
+    Clip,
+    Driver,
+    DriverError,
+    DriverTimeout,
+    Frame,
+    Target,
+    now,
+)
+from avgcli.layout import BOTTLE, BOWL, Layout, SceneObject
+from avgcli.manifest.schema import SceneType
+from avgcli.seeding import stable_seed
+
+
+@dataclass
+class _Held:
+    contents: str
+    fill: float
+    seed: int
+    obj: SceneObject | None = None  # set when picked from a scene
+    performed: dict[str, int] = field(default_factory=dict)  # per action, for fresh takes
+
+
+class SimDriver(Driver):
+    """The embedded default driver. See docs/sim.md for the sound and scene models."""
+
+    name = "sim"
+    description = "simulated UR5 cell: PhISEM-style sound, top-down RGB-D scenes"
+
+    def __init__(self, options: dict[str, Any] | None = None) -> None:
+        super().__init__(options)
+        from avgcli.drivers.sim.sound import PRESETS
+
+        self.preset = str(self.options.get("preset", "lab"))
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset={self.preset!r}; choose one of {', '.join(PRESETS)}")
+        self.render_style = str(self.options.get("render", "default"))
+        if self.render_style not in ("default", "clean"):
+            raise ValueError(f"render={self.render_style!r}; choose default or clean")
+        self.fail_after = _opt_int(self.options, "fail_after")
+        self.timeout_after = _opt_int(self.options, "timeout_after")
+        self.sample_rate = 16000
+        self.camera = None
+        self.contents = []
+        self._commands = 0
+        self._held: _Held | None = None
+        self._layout: Layout | None = None
+        self._scene_seed = 0
+        self._world_version = 0
+
+    # -- faults ----------------------------------------------------------------------------
+    def _command(self, what: str) -> None:
+        if not self.connected:
+            raise DriverError(f"sim: {what} before connect()")
+        self._commands += 1
+        if self.fail_after is not None and self._commands >= self.fail_after:
+            raise DriverError(f"sim: injected fault during {what} (fail_after={self.fail_after})")
+        if self.timeout_after is not None and self._commands >= self.timeout_after:
+            raise DriverTimeout(f"sim: injected timeout during {what}")
+
+    # -- set-up ----------------------------------------------------------------------------
+    def hand_over(self, contents: str, fill: float, take: int, seed: int) -> None:
+        from avgcli.drivers.sim.materials import CONTENTS
+
+        if contents not in CONTENTS:
+            raise DriverError(
+                f"sim cannot simulate contents {contents!r}; it knows {', '.join(CONTENTS)}"
+            )
+        self._held = _Held(contents, float(fill), stable_seed(seed, contents, take))
+
+    def new_scene(self, scene_type: SceneType, seed: int) -> None:
+        from avgcli.drivers.sim.scene import sample_layout
+
+        if self.camera is None:
+            raise DriverError("sim: the data set has no camera settings; add `camera` to it")
+        self._scene_seed = stable_seed(seed, "scene", scene_type.id)
+        rng = np.random.default_rng(self._scene_seed)
+        self._layout = sample_layout(scene_type, self.camera, self.contents, rng)
+        self._layout.seed = seed
+        self._held = None
+        self._world_version = 0
+
+    # -- the action space ------------------------------------------------------------------
+    def capture(self) -> Frame:
+        from avgcli.drivers.sim.render import RenderStyle, render
+
+        if self._layout is None or self.camera is None:
+            raise DriverError("sim: no scene set up; call new_scene() first (avg record --scene)")
+        rng = np.random.default_rng(stable_seed(self._scene_seed, "capture", self._world_version))
+        style = RenderStyle.clean() if self.render_style == "clean" else None
+        rgb, depth = render(self._layout, self.camera, rng, style=style)
+        return Frame(rgb=rgb, depth=depth, timestamp=now(), layout=_copy_layout(self._layout))
+
+    def pick(self, target: Target) -> None:
+        from avgcli.drivers.sim.scene import remove_object
+
+        self._command("pick")
+        if self._held is not None:
+            raise DriverError("sim: the hand already holds a bottle; place or put it back first")
+        if self._layout is None:
+            raise DriverError("sim: no scene to pick from")
+        bottle = self._nearest(target, BOTTLE)
+        obj = remove_object(self._layout, bottle.id)
+        assert obj.contents is not None and obj.fill is not None
+        self._held = _Held(
+            obj.contents, obj.fill, stable_seed(self._scene_seed, "bottle", obj.id), obj=obj
+        )
+        self._world_version += 1
+
+    def perform(self, action: ActionSpec) -> Clip:
+        from avgcli.drivers.sim.sound import synthesize_take
+
+        self._command(action.name)
+        if self._held is None:
+            raise DriverError(f"sim: {action.name} with an empty hand; pick a bottle first")
+        held = self._held
+        count = held.performed.get(action.name, 0)
+        held.performed[action.name] = count + 1
+        rng = np.random.default_rng(stable_seed(held.seed, action.name, count))
+        started = now()
+        samples = synthesize_take(
+            held.contents,
+            action.name,
+            held.fill,
+            duration_s=action.duration,
+            sample_rate=self.sample_rate,
+            angular_velocity=action.angular_velocity,
+            angular_acceleration=action.angular_acceleration,
+            preset=self.preset,
+            rng=rng,
+        )
+        return Clip(
+            samples=samples,
+            sample_rate=self.sample_rate,
+            action=action.name,
+            started=started,
+            duration_s=len(samples) / self.sample_rate,
+            meta={"contents": held.contents, "fill": held.fill, "preset": self.preset},
+        )
+
+    def place(self, target: Target) -> None:
+        from avgcli.drivers.sim.scene import place_in_bowl
+
+        self._command("place")
+        held = self._require_scene_bottle("place")
+        assert self._layout is not None and self.camera is not None
+        bowl = self._nearest(target, BOWL)
+        rng = np.random.default_rng(stable_seed(self._scene_seed, "place", self._world_version))
+        place_in_bowl(self._layout, held, bowl.id, self.camera, rng)
+        self._held = None
+        self._world_version += 1
+
+    def put_back(self) -> None:
+        from avgcli.drivers.sim.scene import restore
+
+        self._command("put_back")
+        held = self._require_scene_bottle("put_back")
+        assert self._layout is not None and self.camera is not None
+        restore(self._layout, held, self.camera)
+        self._held = None
+        self._world_version += 1
+
+    def home(self) -> None:
+        if not self.connected:
+            raise DriverError("sim: home before connect()")
+
+    def disconnect(self) -> None:
+        # A real arm would stop here; the simulator only forgets the hand-held take.
+        if self._held is not None and self._held.obj is None:
+            self._held = None
+        super().disconnect()
+
+    @property
+    def holding(self) -> bool:
+        return self._held is not None and self._held.obj is not None
+
+    @property
+    def layout(self) -> Layout | None:
+        """The true world (for tests and scoring)."""
+        return self._layout
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _require_scene_bottle(self, what: str) -> SceneObject:
+        if self._held is None or self._held.obj is None:
+            raise DriverError(f"sim: {what} without a bottle picked from the scene")
+        return self._held.obj
+
+    def _nearest(self, target: Target, cls: str) -> SceneObject:
+        assert self._layout is not None
+        candidates = [o for o in self._layout.objects if o.cls == cls and o.in_bowl is None]
+        if cls == BOWL:
+            candidates = self._layout.bowls
+        if target.object_id is not None:
+            for o in candidates:
+                if o.id == target.object_id:
+                    return o
+        if not candidates:
+            raise DriverError(f"sim: no {cls} left on the table")
+        if target.position is not None:
+            p = np.asarray(target.position[:2])
+            dist = [float(np.linalg.norm(np.asarray(o.position[:2]) - p)) for o in candidates]
+            best = int(np.argmin(dist))
+            if dist[best] > 0.06:
+                raise DriverError(f"sim: no {cls} within 6 cm of {tuple(target.position)}")
+            return candidates[best]
+        if target.pixel is not None:
+            u, v = target.pixel
+            for o in candidates:
+                x0, y0, x1, y1 = o.box
+                if x0 <= u < x1 and y0 <= v < y1:
+                    return o
+            raise DriverError(f"sim: no {cls} at pixel {target.pixel}")
+        raise DriverError(f"sim: target names no {cls} (give an object id, pixel or position)")
+
+
+def _opt_int(options: dict[str, Any], key: str) -> int | None:
+    if key not in options:
+        return None
+    try:
+        return int(options[key])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{key}={options[key]!r} is not an integer") from e
+
+
+def _copy_layout(layout: Layout) -> Layout:
+    return Layout.from_json(layout.to_json())

@@ -1,0 +1,95 @@
+"""Atomic file writes and safe paths inside a data set folder.
+
+Every file avg writes goes through :func:`atomic_write_bytes` (temp file in the same folder,
+``fsync``, ``os.replace``), so an interrupted command never leaves half a file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from avgcli.errors import UsageError
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old file or the new one, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
+
+    For writers that want a file name (pyarrow, soundfile, torch) rather than bytes.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+
+
+def remove_stale_temps(folder: Path) -> int:
+    """Delete temp files left by an interrupted writer under ``folder``; returns the count."""
+    n = 0
+    if not folder.exists():
+        return 0
+    for p in folder.rglob(".*.tmp"):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            n += 1
+    return n
+
+
+def resolve_inside(root: Path, rel: str) -> Path:
+    """Resolve a manifest path against its data set folder, refusing any escape.
+
+    Raises:
+        UsageError: the path is absolute or leads outside ``root`` (also through symlinks).
+    """
+    if os.path.isabs(rel) or rel.startswith("~"):
+        raise UsageError(f"manifest path {rel!r} is absolute; paths must be relative to {root}")
+    root_r = root.resolve()
+    p = (root_r / rel).resolve()
+    if p != root_r and root_r not in p.parents:
+        raise UsageError(f"manifest path {rel!r} leaves the data set folder {root}")
+    return p
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,131 @@
+"""Reading, validating and atomically writing ``manifest.json``, and the :class:`Dataset` handle."""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from avgcli import __version__
+from avgcli.errors import ManifestError
+from avgcli.fsio import atomic_write_text, resolve_inside
+from avgcli.manifest.schema import Manifest
+
+MANIFEST_NAME = "manifest.json"
+PAPER_DATASET = "datasets/paper"
+
+
+def _loc(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """The first problem of a pydantic error as ``path.to[2].field: message``."""
+    first = err.errors()[0]
+    msg = first["msg"]
+    msg = msg.removeprefix("Value error, ")
+    # pydantic phrases bounds as "Input should be greater than 0"; say it shorter.
+    msg = msg.replace("Input should be greater than or equal to", "must be >=")
+    msg = msg.replace("Input should be greater than", "must be >")
+    msg = msg.replace("Input should be less than or equal to", "must be <=")
+    msg = msg.replace("Input should be less than", "must be <")
+    msg = msg.replace("Extra inputs are not permitted", "unknown field")
+    msg = msg.replace("Field required", "missing")
+    return f"{_loc(tuple(first['loc']))}: {msg}"
+
+
+def parse_manifest(text: str, source: str = "manifest") -> Manifest:
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ManifestError(
+            f"{source} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})"
+        ) from e
+    try:
+        return Manifest.model_validate(raw)
+    except ValidationError as e:
+        raise ManifestError(f"{source}: {format_validation_error(e)}") from e
+
+
+def load_manifest(folder: Path) -> Manifest:
+    """Load and validate ``folder/manifest.json``.
+
+    Raises:
+        ManifestError: no manifest (with how to start one), bad JSON, or the first invalid field.
+    """
+    path = folder / MANIFEST_NAME
+    if not path.is_file():
+        if not folder.exists():
+            what = f"data set folder {folder} does not exist"
+        else:
+            what = f"{folder} has no {MANIFEST_NAME}"
+        raise ManifestError(
+            f"{what}; start one from the paper's protocol with "
+            f"`avg init {folder} --from {PAPER_DATASET}` (or pass --dataset)"
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ManifestError(f"cannot read {path}: {e}") from e
+    return parse_manifest(text, str(path))
+
+
+def git_revision() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def save_manifest(folder: Path, manifest: Manifest) -> None:
+    """Validate and write ``folder/manifest.json`` atomically, stamping provenance."""
+    manifest.provenance.updated = datetime.now(UTC)
+    manifest.provenance.avg_version = __version__
+    manifest.provenance.git_revision = git_revision() or manifest.provenance.git_revision
+    manifest.provenance.host = platform.node() or None
+    # Round-trip through validation so that nothing invalid is ever written.
+    text = manifest.model_dump_json(indent=2)
+    Manifest.model_validate_json(text)
+    atomic_write_text(folder / MANIFEST_NAME, text + "\n")
+
+
+@dataclass
+class Dataset:
+    """A data set folder and its manifest. Paths in the manifest resolve against ``root``."""
+
+    root: Path
+    manifest: Manifest
+
+    @classmethod
+    def open(cls, folder: Path | str) -> Dataset:
+        root = Path(folder)
+        return cls(root=root, manifest=load_manifest(root))
+
+    def path(self, rel: str) -> Path:
+        """Absolute path of a manifest path, refusing paths that leave the folder."""
+        return resolve_inside(self.root, rel)
+
+    def rel(self, path: Path) -> str:
+        """Manifest (POSIX, relative) form of a path inside the folder."""
+        return path.resolve().relative_to(self.root.resolve()).as_posix()
+
+    def save(self) -> None:
+        save_manifest(self.root, self.manifest)

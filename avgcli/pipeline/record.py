@@ -1,0 +1,414 @@
+"""``avg record``: record audio takes or scene snapshots from a driver into a data set.
+
+Layout under the data set folder::
+
+    raw/audio/<object>/<action>/<take>.flac   + <take>.json   (sidecar: every fact of the take)
+    raw/scenes/<type>/<index>.png             + <index>_depth.png (uint16, millimetres)
+                                              + <index>.json  (sidecar: layout, split, seed)
+
+A take or scene is finished when its sidecar exists (written last, atomically). Re-running
+skips finished items; Ctrl-C keeps every finished item, removes the partial one, and leaves
+a valid manifest that indexes exactly what is on disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import soundfile as sf
+
+from avgcli import __version__
+from avgcli.drivers.base import ActionSpec, Driver, DriverError
+from avgcli.drivers.registry import make_driver
+from avgcli.errors import UsageError, unknown
+from avgcli.fsio import atomic_write_bytes, atomic_write_json, remove_stale_temps
+from avgcli.manifest.io import Dataset
+from avgcli.manifest.schema import Manifest, Recording, SplitName
+from avgcli.seeding import stable_seed
+
+AUDIO_DIR = "raw/audio"
+SCENE_DIR = "raw/scenes"
+SAVE_EVERY_S = 5.0
+
+Progress = Callable[[int, int, str], None]
+
+
+@dataclass
+class RecordConfig:
+    """What to record. ``None`` means "take it from the manifest"."""
+
+    dataset: Path = Path("datasets/paper")
+    objects: list[str] = field(default_factory=list)
+    actions: list[str] = field(default_factory=list)
+    all: bool = False
+    takes: int | None = None
+    fill: tuple[float, float] | None = None
+    scene: int | None = None
+    count: int | None = None
+    driver: str | None = None
+    driver_options: dict[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    overwrite: bool = False
+
+
+@dataclass
+class RecordResult:
+    dataset: str
+    written: list[str] = field(default_factory=list)
+    skipped: int = 0
+    interrupted: bool = False
+    failed: str | None = None
+    seconds: float = 0.0
+    audio_seconds: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"dataset": self.dataset, "written": self.written, "skipped": self.skipped}
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One item to record: an audio take (all its actions) or one scene."""
+
+    kind: str
+    key: str  # object name or scene type
+    index: int  # take or scene index
+    actions: tuple[str, ...] = ()
+    split: SplitName | None = None
+
+
+# -- planning ------------------------------------------------------------------------------
+def _check_fill(fill: tuple[float, float]) -> None:
+    lo, hi = fill
+    if not (0.0 <= lo <= 1.0 and 0.0 <= hi <= 1.0):
+        raise UsageError(f"--fill {lo}:{hi} must lie within 0:1 (fractions of the bottle)")
+    if hi < lo:
+        raise UsageError(f"--fill {lo}:{hi} is reversed; write it low:high, e.g. --fill 0.2:0.8")
+    if hi == lo:
+        raise UsageError(f"--fill {lo}:{hi} is empty; give a range such as --fill 0.2:0.8")
+
+
+def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
+    if cfg.all and cfg.objects:
+        raise UsageError("--all records every content; drop --object or drop --all")
+    objects = m.content_names if cfg.all or not cfg.objects else cfg.objects
+    actions = m.action_names if cfg.all or not cfg.actions else cfg.actions
+    if not cfg.all and not cfg.objects:
+        raise UsageError("say what to record: --object NAME (and --action), --all, or --scene N")
+    for o in objects:
+        if o not in m.content_names:
+            raise unknown("content", o, m.content_names, "--object")
+    for a in actions:
+        if a not in m.action_names:
+            raise unknown("action", a, m.action_names, "--action")
+    takes = cfg.takes if cfg.takes is not None else m.protocol.takes
+    if takes < 1:
+        raise UsageError(f"--takes {takes} must be at least 1")
+    return [_Job("audio", o, t, tuple(actions)) for o in objects for t in range(takes)]
+
+
+def scene_split_indices(
+    total: dict[SplitName, int], count: int | None
+) -> Iterator[tuple[int, SplitName]]:
+    """Scene indices per split: split s owns a fixed index range, so index i is always the
+    same scene; ``count`` takes a proportional prefix of every range."""
+    start = 0
+    grand = sum(total.values())
+    for split in ("train", "val", "test"):
+        n = total[split]  # type: ignore[index]
+        take = n if count is None or grand == 0 else min(n, max(1, round(count * n / grand)))
+        if n == 0:
+            take = 0
+        for i in range(start, start + take):
+            yield i, split  # type: ignore[misc]
+        start += n
+
+
+def plan_scenes(cfg: RecordConfig, m: Manifest) -> list[_Job]:
+    assert cfg.scene is not None
+    ids = [s.id for s in m.scene_types]
+    try:
+        st = m.scene_type(cfg.scene)
+    except KeyError:
+        raise UsageError(
+            f"--scene {cfg.scene}: no such scene type; the manifest has {ids or 'none'}"
+        ) from None
+    if cfg.count is not None and cfg.count < 1:
+        raise UsageError(f"--count {cfg.count} must be at least 1")
+    if m.camera is None:
+        raise UsageError("the data set has no camera settings; add `camera` to its manifest")
+    counts: dict[SplitName, int] = {
+        "train": st.scenes.train,
+        "val": st.scenes.val,
+        "test": st.scenes.test,
+    }
+    return [
+        _Job("scene", str(st.id), i, split=split)
+        for i, split in scene_split_indices(counts, cfg.count)
+    ]
+
+
+def audio_paths(root: Path, obj: str, action: str, take: int) -> tuple[Path, Path]:
+    base = root / AUDIO_DIR / obj / action / f"{take:04d}"
+    return base.with_suffix(".flac"), base.with_suffix(".json")
+
+
+def scene_paths(root: Path, scene_type: int, index: int) -> tuple[Path, Path, Path]:
+    base = root / SCENE_DIR / str(scene_type) / f"{index:05d}"
+    return (
+        base.with_suffix(".png"),
+        base.parent / f"{base.name}_depth.png",
+        base.with_suffix(".json"),
+    )
+
+
+# -- index ---------------------------------------------------------------------------------
+def _recording_from_sidecar(ds: Dataset, sidecar: Path) -> Recording | None:
+    try:
+        meta = json.loads(sidecar.read_text())
+        main = sidecar.with_suffix(".flac" if meta["kind"] == "audio" else ".png")
+        if not main.is_file():
+            return None
+        return Recording(
+            id=meta["id"],
+            kind=meta["kind"],
+            path=ds.rel(main),
+            sidecar=ds.rel(sidecar),
+            object=meta.get("object"),
+            action=meta.get("action"),
+            fill=meta.get("fill"),
+            take=meta.get("take"),
+            scene_type=meta.get("scene_type"),
+            split=meta.get("split"),
+            driver=meta["driver"],
+            sample_rate=meta.get("sample_rate"),
+            duration_s=meta.get("duration_s"),
+            seed=meta.get("seed"),
+        )
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def reindex(ds: Dataset) -> int:
+    """Make ``manifest.recordings`` list exactly the finished items on disk. Returns the count.
+
+    Recovers takes written before a hard kill and drops entries whose files vanished.
+    """
+    found: list[Recording] = []
+    for sub in (AUDIO_DIR, SCENE_DIR):
+        folder = ds.root / sub
+        if folder.exists():
+            for sidecar in sorted(folder.rglob("*.json")):
+                rec = _recording_from_sidecar(ds, sidecar)
+                if rec is not None:
+                    found.append(rec)
+    ds.manifest.recordings = found
+    return len(found)
+
+
+# -- recording -----------------------------------------------------------------------------
+def _flac_bytes(samples: np.ndarray, sample_rate: int) -> bytes:
+    buf = io.BytesIO()
+    sf.write(buf, np.clip(samples, -1.0, 1.0), sample_rate, format="FLAC", subtype="PCM_16")
+    return buf.getvalue()
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _action_spec(m: Manifest, name: str) -> ActionSpec:
+    a = m.action(name)
+    return ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
+
+
+def _record_take(
+    ds: Dataset,
+    driver: Driver,
+    job: _Job,
+    seed: int,
+    fill_range: tuple[float, float],
+    overwrite: bool,
+    result: RecordResult,
+    partial: list[Path],
+) -> None:
+    m = ds.manifest
+    fill_rng = np.random.default_rng(stable_seed(seed, "fill", job.key, job.index))
+    fill = float(fill_rng.uniform(*fill_range))
+    todo = []
+    for action in job.actions:
+        flac, sidecar = audio_paths(ds.root, job.key, action, job.index)
+        if sidecar.is_file() and flac.is_file() and not overwrite:
+            result.skipped += 1
+        else:
+            todo.append((action, flac, sidecar))
+    if not todo:
+        return
+    driver.hand_over(job.key, fill, job.index, seed)
+    for action, flac, sidecar in todo:
+        clip = driver.perform(_action_spec(m, action))
+        samples = np.asarray(clip.samples, dtype=np.float32)
+        if samples.ndim == 2:
+            samples = samples.mean(axis=1)
+        if clip.sample_rate != m.audio.sample_rate:
+            import librosa
+
+            samples = librosa.resample(
+                samples, orig_sr=clip.sample_rate, target_sr=m.audio.sample_rate
+            ).astype(np.float32)
+        rec_id = f"audio/{job.key}/{action}/{job.index:04d}"
+        partial[:] = [flac, sidecar]
+        if overwrite:
+            sidecar.unlink(missing_ok=True)
+        atomic_write_bytes(flac, _flac_bytes(samples, m.audio.sample_rate))
+        a = m.action(action)
+        atomic_write_json(
+            sidecar,
+            {
+                "id": rec_id,
+                "kind": "audio",
+                "object": job.key,
+                "action": action,
+                "take": job.index,
+                "fill": round(fill, 4),
+                "seed": seed,
+                "driver": driver.name,
+                "driver_options": {k: str(v) for k, v in driver.options.items()},
+                "sample_rate": m.audio.sample_rate,
+                "duration_s": round(len(samples) / m.audio.sample_rate, 6),
+                "angular_velocity": a.angular_velocity,
+                "angular_acceleration": a.angular_acceleration,
+                "started": clip.started,
+                "meta": clip.meta,
+                "avg_version": __version__,
+            },
+        )
+        partial.clear()
+        result.written.append(rec_id)
+        result.audio_seconds += len(samples) / m.audio.sample_rate
+
+
+def _record_scene(
+    ds: Dataset,
+    driver: Driver,
+    job: _Job,
+    seed: int,
+    overwrite: bool,
+    result: RecordResult,
+    partial: list[Path],
+) -> None:
+    m = ds.manifest
+    assert m.camera is not None
+    st = m.scene_type(int(job.key))
+    rgb_path, depth_path, sidecar = scene_paths(ds.root, st.id, job.index)
+    if sidecar.is_file() and rgb_path.is_file() and depth_path.is_file() and not overwrite:
+        result.skipped += 1
+        return
+    scene_seed = stable_seed(seed, "scene", st.id, job.index)
+    driver.new_scene(st, scene_seed)
+    frame = driver.capture()
+    if frame.rgb.shape != (m.camera.height, m.camera.width, 3) or frame.rgb.dtype != np.uint8:
+        raise UsageError(
+            f"driver {driver.name!r} returned an image of shape {frame.rgb.shape} "
+            f"{frame.rgb.dtype}; the manifest's camera expects "
+            f"({m.camera.height}, {m.camera.width}, 3) uint8"
+        )
+    depth_units = np.clip(np.round(frame.depth / m.camera.depth_scale), 0, 65535).astype(np.uint16)
+    rec_id = f"scene/{st.id}/{job.index:05d}"
+    partial[:] = [rgb_path, depth_path, sidecar]
+    if overwrite:
+        sidecar.unlink(missing_ok=True)
+    atomic_write_bytes(rgb_path, _png_bytes(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
+    atomic_write_bytes(depth_path, _png_bytes(depth_units))
+    atomic_write_json(
+        sidecar,
+        {
+            "id": rec_id,
+            "kind": "scene",
+            "scene_type": st.id,
+            "index": job.index,
+            "split": job.split,
+            "seed": scene_seed,
+            "driver": driver.name,
+            "driver_options": {k: str(v) for k, v in driver.options.items()},
+            "depth": ds.rel(depth_path),
+            "depth_scale": m.camera.depth_scale,
+            "timestamp": frame.timestamp,
+            "layout": frame.layout.to_json() if frame.layout is not None else None,
+            "avg_version": __version__,
+        },
+    )
+    partial.clear()
+    result.written.append(rec_id)
+
+
+def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordResult:
+    """Record what ``cfg`` asks for into ``cfg.dataset``. See the module docstring.
+
+    Raises:
+        UsageError: bad input (unknown content or action, bad fill range, missing manifest).
+
+    Ctrl-C and driver faults do not raise: the finished work is saved and the result says
+    ``interrupted`` or ``failed``, so that the caller can print a summary and exit non-zero.
+    """
+    ds = Dataset.open(cfg.dataset)
+    m = ds.manifest
+    fill = cfg.fill or (m.protocol.fill.low, m.protocol.fill.high)
+    _check_fill(fill)
+    jobs = plan_scenes(cfg, m) if cfg.scene is not None else plan_audio(cfg, m)
+    seed = cfg.seed if cfg.seed is not None else m.provenance.seed
+    driver_name = cfg.driver or m.driver.name
+    options = (
+        {**m.driver.options, **cfg.driver_options}
+        if driver_name == m.driver.name
+        else dict(cfg.driver_options)
+    )
+    driver = make_driver(driver_name, options)
+    result = RecordResult(dataset=str(ds.root))
+    remove_stale_temps(ds.root / "raw")
+    partial: list[Path] = []
+    t0 = time.perf_counter()
+    last_save = t0
+    try:
+        driver.connect()
+        driver.configure(sample_rate=m.audio.sample_rate, camera=m.camera, contents=m.content_names)
+        for i, job in enumerate(jobs):
+            if progress is not None:
+                progress(i, len(jobs), f"{job.key} #{job.index}")
+            if job.kind == "audio":
+                _record_take(ds, driver, job, seed, fill, cfg.overwrite, result, partial)
+            else:
+                _record_scene(ds, driver, job, seed, cfg.overwrite, result, partial)
+            if time.perf_counter() - last_save > SAVE_EVERY_S:
+                reindex(ds)
+                ds.save()
+                last_save = time.perf_counter()
+        if progress is not None:
+            progress(len(jobs), len(jobs), "done")
+    except KeyboardInterrupt:
+        result.interrupted = True
+    except DriverError as e:
+        result.failed = f"{type(e).__name__}: {e}"
+    finally:
+        # The order matters: drop the partial item, index and save what is finished, then
+        # release the hardware. The CLI prints the summary.
+        for p in partial:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+        remove_stale_temps(ds.root / "raw")
+        reindex(ds)
+        ds.save()
+        driver.disconnect()
+        result.seconds = time.perf_counter() - t0
+    return result
