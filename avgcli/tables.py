@@ -10,7 +10,7 @@ their row count and a content hash.
 from __future__ import annotations
 
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 import pyarrow as pa
@@ -68,7 +68,7 @@ def write_table(
         path=f"{TABLE_DIR}/{name}.parquet",
         rows=table.num_rows,
         sha256=sha256_file(path),
-        created=datetime.now(timezone.utc),
+        created=datetime.now(UTC),
     )
     ds.manifest.tables[name] = entry
     return entry

@@ -29,7 +29,9 @@ DriverOption = str | int | float | bool
 class _Model(BaseModel):
     """Strict base: unknown fields are an error, so a typo in a manifest never passes silently."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, use_attribute_docstrings=True
+    )
 
 
 def _check_relative(path: str) -> str:
@@ -55,12 +57,14 @@ class Content(_Model):
         default_factory=list, description="Other forms a sentence may use: plurals, synonyms."
     )
     kind: ContentKind = "granular"
+    """How the contents sound: grains, a liquid, light flakes, or nothing."""
 
 
 class Action(_Model):
     """A sound-making action performed while the bottle is held."""
 
     name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    """Action name used everywhere else (yaw, roll, pitch, shake)."""
     angular_velocity: float = Field(gt=0, description="Peak angular velocity, rad/s.")
     angular_acceleration: float = Field(gt=0, description="Ramp acceleration, rad/s^2.")
     duration: float = Field(gt=0, description="Length of the recorded clip, s.")
@@ -70,10 +74,13 @@ class MfccSettings(_Model):
     """MFCC front end (paper: Hamming window 30 ms, hop 15 ms, 21 coefficients)."""
 
     window: Literal["hamming", "hann"] = "hamming"
+    """Analysis window shape."""
     window_s: float = Field(0.030, gt=0, description="Analysis window length, s.")
     hop_s: float = Field(0.015, gt=0, description="Hop between frames, s.")
     n_mfcc: int = Field(21, ge=1)
+    """Cepstral coefficients kept per frame."""
     n_mels: int = Field(40, ge=1)
+    """Mel bands before the DCT."""
     fmin: float = Field(0.0, ge=0, description="Lowest mel band edge, Hz.")
     fmax: float | None = Field(None, description="Highest mel band edge, Hz; null = Nyquist.")
 
@@ -90,7 +97,9 @@ class NoiseGate(_Model):
     """Envelope-threshold noise gate applied before the MFCC frames reach the classifier."""
 
     enabled: bool = True
+    """Whether quiet frames are dropped before classification."""
     envelope: Literal["rms", "hilbert"] = "rms"
+    """Envelope: frame RMS or the smoothed Hilbert magnitude."""
     frame_s: float = Field(0.015, gt=0, description="Envelope frame (use the MFCC hop), s.")
     noise_percentile: float = Field(
         10.0, gt=0, lt=100, description="Percentile of the envelope taken as the noise floor."
@@ -103,9 +112,13 @@ class NoiseGate(_Model):
 class AudioSettings(_Model):
     sample_rate: int = Field(16000, ge=1000, description="Hz; every clip is stored at this rate.")
     channels: int = Field(1, ge=1)
+    """Channels stored (recordings are mixed to mono on import)."""
     format: Literal["flac"] = "flac"
+    """Container and codec of stored clips."""
     mfcc: MfccSettings = Field(default_factory=MfccSettings)
+    """MFCC front end."""
     noise_gate: NoiseGate = Field(default_factory=NoiseGate)
+    """Envelope-threshold noise gate."""
     decision: Literal["vote", "fusion"] = Field(
         "fusion",
         description="How a bottle is decided from its clips: majority vote (paper) or the sum "
@@ -115,7 +128,9 @@ class AudioSettings(_Model):
 
 class FillRange(_Model):
     low: float = Field(ge=0, le=1)
+    """Lowest fill fraction of the bottle, 0..1."""
     high: float = Field(ge=0, le=1)
+    """Highest fill fraction, 0..1, >= low."""
 
     @model_validator(mode="after")
     def _ordered(self) -> FillRange:
@@ -129,6 +144,7 @@ class AudioProtocol(_Model):
 
     takes: int = Field(20, ge=1, description="Takes per content x action.")
     fill: FillRange = Field(default_factory=lambda: FillRange(low=0.2, high=0.8))
+    """Fill fractions drawn uniformly per take (paper: 20-80 %)."""
 
 
 class LayoutRules(_Model):
@@ -137,8 +153,10 @@ class LayoutRules(_Model):
     bottles: tuple[int, int] = Field(description="Inclusive range of bottles on the table.")
     bowls: tuple[int, int] = Field(description="Inclusive range of bowls.")
     bowl_colours: list[str] = Field(min_length=1)
+    """Colours bowls are drawn from (distinct within a scene)."""
     landmarks: list[str] = Field(default_factory=list, description="Landmark classes to draw from.")
     landmark_count: tuple[int, int] = (0, 0)
+    """Inclusive range of landmark objects."""
     clutter: tuple[int, int] = Field((0, 0), description="Distractor objects (not referable).")
     bottle_on_landmark: bool = Field(
         False, description="One bottle rests on a landmark, which stays partly visible."
@@ -147,6 +165,7 @@ class LayoutRules(_Model):
         False, description="Contents may repeat across bottles (classification scenes)."
     )
     arrangement: Literal["row", "scatter"] = "scatter"
+    """Bottles in a row, or scattered over the table."""
 
     @field_validator("bottles", "bowls", "landmark_count", "clutter")
     @classmethod
@@ -158,8 +177,11 @@ class LayoutRules(_Model):
 
 class SplitCounts(_Model):
     train: int = Field(ge=0)
+    """Items in the training split."""
     val: int = Field(ge=0)
+    """Items in the validation split."""
     test: int = Field(ge=0)
+    """Items in the test split."""
 
     @property
     def total(self) -> int:
@@ -168,10 +190,15 @@ class SplitCounts(_Model):
 
 class SceneType(_Model):
     id: int = Field(ge=1)
+    """Scene type number (paper: 1-6)."""
     name: str
+    """Short name, e.g. 'existence-row'."""
     instruction_type: InstructionType
+    """Which instruction type this scene is used with."""
     description: str = ""
+    """One line for people."""
     layout: LayoutRules
+    """What the scene contains."""
     scenes: SplitCounts = Field(description="Scenes to capture per split.")
 
 
@@ -179,13 +206,17 @@ class InstructionTemplate(_Model):
     """A phrasing. Slots: {obj} {objs} (plural) {dest} {obj1} {obj2} {rel}."""
 
     id: str
+    """Unique id, e.g. 'e0'."""
     type: InstructionType
+    """Instruction type it phrases."""
     text: str
+    """The sentence with {slots}."""
     heldout: bool = Field(False, description="Kept out of training; reported on its own.")
 
 
 class InstructionSettings(_Model):
     templates: list[InstructionTemplate]
+    """Phrasings per instruction type."""
     counts: dict[InstructionType, SplitCounts] = Field(
         description="Instructions to generate per type and split (paper test: 288/288/36)."
     )
@@ -203,11 +234,16 @@ class Camera(_Model):
     """Pinhole camera above the table. Extrinsics map camera coordinates to the robot base."""
 
     width: int = Field(256, ge=16)
+    """Image width, pixels."""
     height: int = Field(256, ge=16)
+    """Image height, pixels."""
     fx: float = Field(gt=0, description="Focal length, pixels.")
     fy: float = Field(gt=0)
+    """Focal length along y, pixels."""
     cx: float
+    """Principal point x, pixels."""
     cy: float
+    """Principal point y, pixels."""
     camera_to_robot: list[list[float]] = Field(description="4x4 homogeneous transform, metres.")
     depth_scale: float = Field(0.001, gt=0, description="Metres per unit of the 16-bit depth PNG.")
     depth_range: tuple[float, float] = Field((0.2, 3.0), description="Valid depth, metres.")
@@ -224,7 +260,9 @@ class Camera(_Model):
 
 class DriverSettings(_Model):
     name: str = "sim"
+    """Driver used when a command gets no --driver."""
     options: dict[str, DriverOption] = Field(default_factory=dict)
+    """Default driver options (--driver-opt adds to them)."""
 
 
 class Recording(_Model):
@@ -232,18 +270,28 @@ class Recording(_Model):
 
     id: str = Field(description="Unique, e.g. 'audio/hawthorn/shake/0007' or 'scene/3/00012'.")
     kind: Literal["audio", "scene"]
+    """An audio take or a scene snapshot."""
     path: RelPath = Field(description="Main file (FLAC or RGB PNG), relative to the data set.")
     sidecar: RelPath = Field(description="JSON sidecar with the full metadata.")
     object: str | None = None
+    """Audio: the bottle's contents."""
     action: str | None = None
+    """Audio: the action performed."""
     fill: float | None = Field(None, ge=0, le=1)
+    """Audio: fill fraction of the bottle."""
     take: int | None = Field(None, ge=0)
+    """Audio: take number within content x action (one filling)."""
     scene_type: int | None = Field(None, ge=1)
+    """Scene: its type id."""
     split: SplitName | None = Field(None, description="Set for scenes at capture time.")
     driver: str
+    """Driver that recorded it."""
     sample_rate: int | None = None
+    """Audio: Hz."""
     duration_s: float | None = None
+    """Audio: clip length, s."""
     seed: int | None = None
+    """Seed the take or scene was drawn with."""
 
     @field_validator("path", "sidecar")
     @classmethod
@@ -253,9 +301,13 @@ class Recording(_Model):
 
 class TableEntry(_Model):
     path: RelPath
+    """Parquet file, relative to the data set."""
     rows: int = Field(ge=0)
+    """Row count."""
     sha256: str
+    """Content hash of the file; models and caches are keyed by it."""
     created: datetime
+    """When it was written (UTC)."""
 
     @field_validator("path")
     @classmethod
@@ -267,9 +319,13 @@ class SplitSettings(_Model):
     """How `build-dataset` splits recordings (fractions of takes or scenes)."""
 
     train: float = Field(0.6, ge=0, le=1)
+    """Fraction of takes in the training split."""
     val: float = Field(0.2, ge=0, le=1)
+    """Fraction of takes in the validation split."""
     test: float = Field(0.2, ge=0, le=1)
+    """Fraction of takes in the test split."""
     seed: int = 0
+    """Seed of the split assignment."""
 
     @model_validator(mode="after")
     def _sums_to_one(self) -> SplitSettings:
@@ -280,10 +336,14 @@ class SplitSettings(_Model):
 
 class ModelEntry(_Model):
     kind: Literal["audio", "grounding"]
+    """What the model does."""
     path: RelPath
+    """Model folder, relative to the data set."""
     created: datetime
+    """When it was trained (UTC)."""
     data_sha256: str = Field(description="Content hash of the table(s) it was trained on.")
     metrics: dict[str, float] = Field(default_factory=dict)
+    """Headline metrics (fractions in [0, 1], seconds)."""
 
     @field_validator("path")
     @classmethod
@@ -293,11 +353,17 @@ class ModelEntry(_Model):
 
 class Provenance(_Model):
     avg_version: str
+    """avg version that last wrote the manifest."""
     git_revision: str | None = None
+    """Git revision of avg that last wrote it, if known."""
     seed: int = 0
+    """Default seed for commands run on this data set."""
     host: str | None = None
+    """Host name that last wrote it."""
     created: datetime = Field(default_factory=lambda: datetime.now(UTC))
+    """When the data set was created (UTC)."""
     updated: datetime = Field(default_factory=lambda: datetime.now(UTC))
+    """When the manifest was last written (UTC)."""
 
 
 class Manifest(_Model):
@@ -305,23 +371,38 @@ class Manifest(_Model):
 
     schema_version: int = Field(SCHEMA_VERSION, description="Bumped on incompatible changes.")
     name: str = Field(min_length=1)
+    """Data set name."""
     description: str = ""
+    """One paragraph for people."""
     contents: list[Content] = Field(min_length=1)
+    """What bottles can hold; ids are class indices 0..N-1."""
     actions: list[Action] = Field(min_length=1)
+    """Sound-making actions, in the order they are performed."""
     audio: AudioSettings = Field(default_factory=AudioSettings)
+    """Audio storage, features and decision settings."""
     protocol: AudioProtocol = Field(default_factory=AudioProtocol)
+    """How `avg record --all` sweeps contents and actions."""
     scene_types: list[SceneType] = Field(default_factory=list)
+    """Scene types with layout rules and scene counts."""
     instructions: InstructionSettings | None = None
+    """Instruction templates and counts; null for audio-only data sets."""
     camera: Camera | None = None
+    """Camera intrinsics and extrinsics; null for audio-only data sets."""
     driver: DriverSettings = Field(default_factory=DriverSettings)
+    """Default driver and its options."""
     splits: SplitSettings = Field(default_factory=SplitSettings)
+    """Split fractions for build-dataset."""
     recordings: list[Recording] = Field(default_factory=list)
+    """Index of every finished recording (audio takes, scenes)."""
     tables: dict[str, TableEntry] = Field(default_factory=dict)
+    """Tables written by build-dataset, by name (audio, scenes, instructions)."""
     models: dict[str, ModelEntry] = Field(default_factory=dict)
+    """Trained models by key."""
     active_models: dict[str, str] = Field(
         default_factory=dict, description="Kind ('audio', 'grounding') -> key in `models`."
     )
     provenance: Provenance
+    """Who wrote this and with what."""
 
     @field_validator("schema_version")
     @classmethod

@@ -1,0 +1,143 @@
+"""The manifest schema: generated files in sync, round trips, errors that name the field."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from avgcli.errors import ManifestError, UsageError
+from avgcli.fsio import resolve_inside
+from avgcli.manifest.export import (
+    PAPER_MANIFEST_PATH,
+    SCHEMA_PATH,
+    paper_manifest_text,
+    schema_text,
+)
+from avgcli.manifest.io import Dataset, load_manifest, parse_manifest, save_manifest
+from avgcli.manifest.paper import paper_manifest
+from avgcli.manifest.schema import FillRange, Manifest
+
+
+def test_schema_file_matches_models() -> None:
+    assert SCHEMA_PATH.read_text() == schema_text(), (
+        "schemas/manifest.schema.json drifted from avgcli/manifest/schema.py; "
+        "run `make schema` (python -m avgcli.manifest.export)"
+    )
+
+
+def test_paper_manifest_file_matches_code() -> None:
+    assert PAPER_MANIFEST_PATH.read_text() == paper_manifest_text(), "run `make schema`"
+
+
+def test_paper_protocol_numbers() -> None:
+    m = load_manifest(PAPER_MANIFEST_PATH.parent)
+    assert len(m.contents) == 12 and m.content_names[4] == "hawthorn"
+    assert m.action_names == ["yaw", "roll", "pitch", "shake"]
+    assert all(abs(a.angular_velocity - 3.14159) < 1e-3 for a in m.actions)
+    assert (m.protocol.takes, m.protocol.fill.low, m.protocol.fill.high) == (20, 0.2, 0.8)
+    mf = m.audio.mfcc
+    assert (mf.window, mf.window_s, mf.hop_s, mf.n_mfcc) == ("hamming", 0.030, 0.015, 21)
+    assert [s.instruction_type for s in m.scene_types] == [
+        "existence", "existence", "classification", "classification",
+        "exploratory", "exploratory",
+    ]
+    assert m.instructions is not None
+    tests = {t: c.test for t, c in m.instructions.counts.items()}
+    assert tests == {"existence": 288, "classification": 288, "exploratory": 36}
+    assert "hawthorns" == m.content("hawthorn").plural
+
+
+def test_round_trip_is_lossless(tmp_path: Path) -> None:
+    m = paper_manifest()
+    save_manifest(tmp_path, m)
+    again = load_manifest(tmp_path)
+    assert again.model_dump(exclude={"provenance"}) == m.model_dump(exclude={"provenance"})
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def _bad(mutate) -> str:  # type: ignore[no-untyped-def]
+    data = json.loads(paper_manifest().model_dump_json())
+    mutate(data)
+    with pytest.raises(ManifestError) as e:
+        parse_manifest(json.dumps(data), "m.json")
+    return str(e.value)
+
+
+def test_error_names_the_field_path() -> None:
+    msg = _bad(lambda d: d["actions"][2].update(angular_velocity=0))
+    assert msg == "m.json: actions[2].angular_velocity: must be > 0"
+
+
+def test_unknown_field_is_rejected() -> None:
+    assert "audio.smaple_rate: unknown field" in _bad(lambda d: d["audio"].update(smaple_rate=1))
+
+
+def test_reversed_fill_range_is_rejected() -> None:
+    msg = _bad(lambda d: d["protocol"].update(fill={"low": 0.8, "high": 0.2}))
+    assert "protocol.fill" in msg and "below low" in msg
+
+
+def test_escaping_recording_path_is_rejected() -> None:
+    rec = {
+        "id": "audio/x/y/0000", "kind": "audio", "path": "../../etc/passwd",
+        "sidecar": "raw/a.json", "driver": "sim",
+    }
+    msg = _bad(lambda d: d["recordings"].append(rec))
+    assert "recordings[0].path" in msg and "may not leave" in msg
+    rec["path"] = "/abs/file.flac"
+    assert "relative" in _bad(lambda d: d["recordings"].append(rec))
+
+
+def test_newer_schema_version_is_refused() -> None:
+    assert "upgrade avg" in _bad(lambda d: d.update(schema_version=99))
+
+
+def test_corrupt_json_and_missing_manifest(tmp_path: Path) -> None:
+    (tmp_path / "manifest.json").write_text('{"name": ')
+    with pytest.raises(ManifestError, match="not valid JSON"):
+        load_manifest(tmp_path)
+    with pytest.raises(ManifestError, match="avg init"):
+        load_manifest(tmp_path / "nowhere")
+
+
+def test_resolve_inside_refuses_escapes(tmp_path: Path) -> None:
+    root = tmp_path / "ds"
+    root.mkdir()
+    (tmp_path / "secret").write_text("x")
+    os.symlink(tmp_path / "secret", root / "link")
+    assert resolve_inside(root, "raw/a.flac") == (root / "raw/a.flac").resolve()
+    for bad in ("../secret", "/etc/passwd", "link"):
+        with pytest.raises(UsageError):
+            resolve_inside(root, bad)
+
+
+def test_dataset_rel_and_path(paper_ds: Dataset) -> None:
+    p = paper_ds.root / "raw" / "audio" / "x.flac"
+    assert paper_ds.rel(p) == "raw/audio/x.flac"
+    assert paper_ds.path("raw/audio/x.flac") == p.resolve()
+
+
+@given(st.floats(0, 1), st.floats(0, 1))
+def test_fill_range_validates_order(a: float, b: float) -> None:
+    lo, hi = min(a, b), max(a, b)
+    assert FillRange(low=lo, high=hi).high >= FillRange(low=lo, high=hi).low
+    if a > b:
+        with pytest.raises(ValueError):
+            FillRange(low=a, high=b)
+
+
+def test_model_json_schema_is_valid_json_schema() -> None:
+    schema = json.loads(SCHEMA_PATH.read_text())
+    assert schema["title"] == "Manifest" and "recordings" in schema["properties"]
+    assert Manifest.model_json_schema()["required"] == schema["required"]
+
+
+def test_manifest_doc_matches_models() -> None:
+    from avgcli.manifest.export import MANIFEST_DOC_PATH, manifest_doc_text
+
+    assert MANIFEST_DOC_PATH.read_text() == manifest_doc_text(), "run `make schema`"
