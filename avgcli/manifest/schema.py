@@ -124,6 +124,12 @@ class AudioSettings(_Model):
         description="How a bottle is decided from its clips: majority vote (paper) or the sum "
         "of log-probabilities (posterior fusion).",
     )
+    active_threshold: float = Field(
+        0.95,
+        gt=0.5,
+        lt=1.0,
+        description="Active listening stops once P(target) or P(not target) reaches this.",
+    )
 
 
 class FillRange(_Model):

@@ -1,0 +1,318 @@
+"""One instruction carried out in the closed loop: capture, ground, pick, listen, place or put back.
+
+The action space is the paper's {pick, yaw, roll, pitch, shake, place} plus put-back. The task
+logic per instruction type (paper, Sec. V-C):
+
+* existence: try the candidate bottles best first; the first one heard to hold the referred
+  contents goes to the destination bowl, the others go back;
+* classification: every candidate is heard; each one holding the contents goes to the bowl;
+* exploratory: the referred bottle is picked, heard and put back; the answer is whether it
+  holds the contents.
+
+The no-audio baseline hears nothing and chooses uniformly at random: one candidate for
+existence, a uniformly drawn non-empty subset of the candidates for classification, a coin
+flip for the exploratory answer.
+
+A driver fault, a timeout or Ctrl-C makes the world safe (a held bottle is put back, the arm
+goes home), is written to the trace, and ends the episode with ``error`` set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from avgcli.drivers.base import ActionSpec, Driver, DriverError, Target
+from avgcli.layout import Layout
+from avgcli.task.listen import Heard, ListenPolicy, NoAudio
+from avgcli.task.trace import Trace
+
+SOUND_ACTIONS = ("yaw", "roll", "pitch", "shake")
+
+
+class GroundedLike(Protocol):
+    cls: str
+    box: tuple[float, float, float, float]
+    centre: tuple[float, float]
+    position: tuple[float, float, float]
+    score: float
+
+
+class ParsedLike(Protocol):
+    type: str
+    content: str | None
+
+
+class GroundingLike(Protocol):
+    parsed: Any
+    candidates: list[Any]
+    destination: Any
+
+
+class GrounderLike(Protocol):
+    def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Any: ...
+
+
+@dataclass
+class Truth:
+    """What a correct execution does, from the driver's ground truth.
+
+    Attributes:
+        referred_ids: bottles the reference admits (all bottles for a content-only reference,
+            the related one for a relational reference).
+        holder_ids: of those, the ones that really hold the referred contents.
+        destination_id: the referred bowl, or None (exploratory).
+        answer: exploratory: whether the referred bottle holds the contents.
+    """
+
+    referred_ids: list[str]
+    holder_ids: list[str]
+    destination_id: str | None
+    answer: bool | None = None
+
+
+@dataclass
+class Examined:
+    """One bottle the robot picked up."""
+
+    candidate: int
+    true_id: str | None
+    true_contents: str | None
+    heard: Heard
+
+
+@dataclass
+class EpisodeResult:
+    text: str
+    type: str
+    content: str | None
+    policy: str
+    examined: list[Examined] = field(default_factory=list)
+    placed: list[str | None] = field(default_factory=list)  # true ids of bottles placed
+    answer: bool | None = None
+    success: bool | None = None
+    error: str | None = None
+    interrupted: bool = False
+
+    @property
+    def sound_actions(self) -> int:
+        return sum(len(e.heard.actions) for e in self.examined)
+
+    @property
+    def audio_correct(self) -> list[bool]:
+        """Per examined bottle that was heard: was the recognised contents right?"""
+        return [
+            e.heard.decided == e.true_contents
+            for e in self.examined
+            if e.heard.decided is not None and e.true_contents is not None
+        ]
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["sound_actions"] = self.sound_actions
+        return d
+
+
+def match_true_bottle(layout: Layout | None, pixel: tuple[float, float]) -> Any:
+    """The true bottle whose box holds ``pixel`` (nearest centre on ties), or None."""
+    if layout is None:
+        return None
+    inside = [
+        b
+        for b in layout.bottles
+        if b.box[0] <= pixel[0] < b.box[2] and b.box[1] <= pixel[1] < b.box[3]
+    ]
+    if not inside:
+        return None
+    return min(inside, key=lambda b: np.hypot(b.centre[0] - pixel[0], b.centre[1] - pixel[1]))
+
+
+def _target(obj: Any) -> Target:
+    return Target(pixel=tuple(obj.centre), position=tuple(obj.position))
+
+
+def run_episode(
+    driver: Driver,
+    grounder: GrounderLike,
+    listener: ListenPolicy,
+    actions: dict[str, ActionSpec],
+    text: str,
+    rng: np.random.Generator,
+    trace: Trace | None = None,
+) -> EpisodeResult:
+    """Carry out ``text`` on ``driver``; see the module docstring. Never raises DriverError."""
+    frame = driver.capture()
+    layout = frame.layout
+    grounding = grounder.ground(frame.rgb, frame.depth, text)
+    parsed = grounding.parsed
+    result = EpisodeResult(text, parsed.type, parsed.content, listener.name)
+    if trace is not None:
+        trace.step("capture", rgb=frame.rgb, depth=frame.depth)
+        trace.step(
+            "ground",
+            parsed=parsed.to_json() if hasattr(parsed, "to_json") else str(parsed),
+            candidates=[_obj_json(c) for c in grounding.candidates],
+            destination=_obj_json(grounding.destination) if grounding.destination else None,
+        )
+    try:
+        _execute(driver, grounding, listener, actions, rng, trace, layout, result)
+    except (DriverError, KeyboardInterrupt) as e:
+        result.interrupted = isinstance(e, KeyboardInterrupt)
+        result.error = "interrupted (Ctrl-C)" if result.interrupted else f"{type(e).__name__}: {e}"
+        _make_safe(driver, trace)
+        if trace is not None:
+            trace.step("error", message=result.error)
+    return result
+
+
+def _execute(
+    driver: Driver,
+    grounding: Any,
+    listener: ListenPolicy,
+    actions: dict[str, ActionSpec],
+    rng: np.random.Generator,
+    trace: Trace | None,
+    layout: Layout | None,
+    result: EpisodeResult,
+) -> None:
+    parsed = grounding.parsed
+    cands = list(grounding.candidates)
+    target_contents = parsed.content or ""
+    dest = grounding.destination
+
+    def log(kind: str, **kw: Any) -> None:
+        if trace is not None:
+            trace.step(kind, **kw)
+
+    def pick(i: int) -> Examined:
+        c = cands[i]
+        driver.pick(_target(c))
+        true = match_true_bottle(layout, tuple(c.centre))
+        log("pick", candidate=i, pixel=list(c.centre), position=list(c.position))
+        return Examined(
+            i, true.id if true else None, true.contents if true else None, Heard(None, None)
+        )
+
+    def perform(name: str) -> np.ndarray:
+        clip = driver.perform(actions[name])
+        samples = np.asarray(clip.samples, dtype=np.float32)
+        samples = samples.mean(axis=1) if samples.ndim == 2 else samples
+        if trace is not None:
+            trace.clip(name, samples, clip.sample_rate, clip.meta)
+        return samples
+
+    def listen(ex: Examined) -> Heard:
+        heard = listener.listen(perform, target_contents)
+        ex.heard = heard
+        log(
+            "classify",
+            candidate=ex.candidate,
+            decided=heard.decided,
+            is_target=heard.is_target,
+            actions=heard.actions,
+            p_target=heard.p_target,
+        )
+        return heard
+
+    def place(ex: Examined) -> None:
+        if dest is None:
+            raise DriverError("the instruction names no destination bowl that was found")
+        driver.place(_target(dest))
+        result.placed.append(ex.true_id)
+        log("place", candidate=ex.candidate, pixel=list(dest.centre))
+
+    def put_back(ex: Examined) -> None:
+        driver.put_back()
+        log("put_back", candidate=ex.candidate)
+
+    if not cands:
+        log("no_candidates")
+        return
+    no_audio = isinstance(listener, NoAudio)
+    if parsed.type == "existence":
+        order = [int(rng.integers(len(cands)))] if no_audio else list(range(len(cands)))
+        for i in order:
+            ex = pick(i)
+            result.examined.append(ex)
+            if no_audio or listen(ex).is_target:
+                place(ex)
+                break
+            put_back(ex)
+    elif parsed.type == "classification":
+        if no_audio:
+            chosen = _random_nonempty_subset(len(cands), rng)
+            for i in chosen:
+                ex = pick(i)
+                result.examined.append(ex)
+                place(ex)
+        else:
+            for i in range(len(cands)):
+                ex = pick(i)
+                result.examined.append(ex)
+                if listen(ex).is_target:
+                    place(ex)
+                else:
+                    put_back(ex)
+    else:  # exploratory: the referred bottle only
+        ex = pick(0)
+        result.examined.append(ex)
+        result.answer = bool(rng.integers(2)) if no_audio else bool(listen(ex).is_target)
+        log("answer", answer=result.answer)
+        put_back(ex)
+    driver.home()
+
+
+def _random_nonempty_subset(n: int, rng: np.random.Generator) -> list[int]:
+    """Uniform over the 2^n - 1 non-empty subsets of range(n)."""
+    while True:
+        mask = rng.integers(0, 2, size=n).astype(bool)
+        if mask.any():
+            return [int(i) for i in np.flatnonzero(mask)]
+
+
+def _make_safe(driver: Driver, trace: Trace | None) -> None:
+    """After a fault: put a held bottle back, send the arm home; never raise."""
+    for what, fn in (("put_back", driver.put_back), ("home", driver.home)):
+        if what == "put_back" and not driver.holding:
+            continue
+        try:
+            fn()
+            if trace is not None:
+                trace.step(f"safe_{what}")
+        except Exception as e:  # the arm may be unreachable; report, do not mask the fault
+            if trace is not None:
+                trace.step(f"safe_{what}_failed", message=str(e))
+
+
+def judge(result: EpisodeResult, truth: Truth, layout_after: Layout | None) -> bool:
+    """Did the whole task succeed? Uses the driver's true layout after the episode."""
+    if result.error is not None:
+        return False
+    if result.type == "exploratory":
+        if not result.examined or truth.answer is None:
+            return False
+        right_bottle = result.examined[0].true_id in truth.referred_ids
+        return right_bottle and result.answer == truth.answer
+    if layout_after is None or truth.destination_id is None:
+        return False
+    in_dest = {b.id for b in layout_after.bottles if b.in_bowl == truth.destination_id}
+    elsewhere = {
+        b.id for b in layout_after.bottles if b.in_bowl not in (None, truth.destination_id)
+    }
+    if elsewhere:
+        return False
+    if result.type == "existence":
+        return len(in_dest) == 1 and in_dest <= set(truth.holder_ids)
+    return in_dest == set(truth.holder_ids)
+
+
+def _obj_json(obj: Any) -> dict[str, Any]:
+    return {
+        "cls": getattr(obj, "cls", None),
+        "box": [round(float(v), 2) for v in obj.box],
+        "centre": [round(float(v), 2) for v in obj.centre],
+        "position": [round(float(v), 4) for v in obj.position],
+        "score": round(float(getattr(obj, "score", 0.0)), 4),
+    }

@@ -1,0 +1,161 @@
+"""How the robot listens to a held bottle: the paper's four actions, or fewer chosen actively.
+
+Three policies answer one question about a held bottle — *does it hold the referred
+contents?* — and say which sound-making actions they spent:
+
+* ``audio-visual`` (the paper): perform yaw, roll, pitch and shake, classify each clip, and
+  decide the contents by the manifest's rule (majority vote, or posterior fusion).
+* ``active`` (beyond the paper): keep a belief over the contents; before each action, pick the
+  one with the largest expected information gain about "target or not", given the classifier's
+  per-action confusion matrix; stop as soon as P(target) or P(not target) passes the threshold.
+* ``no-audio`` (the paper's baseline): no sound at all; the task logic picks at random.
+
+Equations of the active policy, for a belief ``b`` over contents ``c`` and an action ``a``
+whose classifier output ``j`` follows the confusion matrix ``C_a[c, j] = P(j | c, a)``:
+
+    P(j)       = sum_c b(c) C_a[c, j]
+    b'_j(c)    ∝ b(c) C_a[c, j]
+    EIG(a)     = H2(b(T)) - sum_j P(j) H2(b'_j(T))        (T = the target contents)
+
+where ``H2`` is the binary entropy of "target or not".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+PerformFn = Callable[[str], np.ndarray]  # action name -> mono float32 samples
+
+
+class ClipClassifier(Protocol):
+    """What the listening policies need from the audio model."""
+
+    classes: list[str]
+
+    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+        """Class posteriors of shape ``(len(clips), len(classes))``."""
+        ...
+
+
+@dataclass
+class Heard:
+    """The outcome of listening to one bottle."""
+
+    decided: str | None  # contents the robot believes, None when it did not listen
+    is_target: bool | None  # the answer to "does it hold the referred contents?"
+    actions: list[str] = field(default_factory=list)
+    posteriors: list[list[float]] = field(default_factory=list)  # per clip
+    p_target: float | None = None
+
+
+def binary_entropy(p: float | np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=np.float64), 1e-12, 1 - 1e-12)
+    return -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
+
+
+def decide_contents(posteriors: np.ndarray, method: str) -> int:
+    """Class index from per-clip posteriors ``(n_clips, n_classes)``.
+
+    ``vote``: the most frequent per-clip argmax (ties to the higher summed posterior);
+    ``fusion``: argmax of the summed log-posteriors.
+    """
+    if method == "fusion":
+        return int(np.argmax(np.log(np.clip(posteriors, 1e-9, 1)).sum(axis=0)))
+    votes = np.bincount(posteriors.argmax(axis=1), minlength=posteriors.shape[1]).astype(float)
+    votes += 1e-3 * posteriors.sum(axis=0)  # break ties by confidence
+    return int(np.argmax(votes))
+
+
+class FullListen:
+    """The paper: all actions, then vote (or fuse) over their clips."""
+
+    name = "audio-visual"
+
+    def __init__(
+        self, classifier: ClipClassifier, actions: list[str], sample_rate: int, method: str
+    ) -> None:
+        self.classifier, self.actions, self.sr, self.method = (
+            classifier,
+            actions,
+            sample_rate,
+            method,
+        )
+
+    def listen(self, perform: PerformFn, target: str) -> Heard:
+        clips = [perform(a) for a in self.actions]
+        post = self.classifier.predict_proba(clips, self.sr)
+        k = decide_contents(post, self.method)
+        decided = self.classifier.classes[k]
+        return Heard(decided, decided == target, list(self.actions), post.round(4).tolist())
+
+
+class ActiveListen:
+    """Expected-information-gain action selection with an early stop (see module docstring)."""
+
+    name = "active"
+
+    def __init__(
+        self,
+        classifier: ClipClassifier,
+        actions: list[str],
+        sample_rate: int,
+        confusions: dict[str, np.ndarray],
+        threshold: float = 0.95,
+        prior: np.ndarray | None = None,
+    ) -> None:
+        missing = [a for a in actions if a not in confusions]
+        if missing:
+            raise ValueError(f"no confusion matrix for action(s) {missing}")
+        self.classifier, self.actions, self.sr = classifier, actions, sample_rate
+        n = len(classifier.classes)
+        self.confusions = {a: _smooth(np.asarray(confusions[a], float)) for a in actions}
+        self.threshold = threshold
+        self.prior = np.full(n, 1.0 / n) if prior is None else np.asarray(prior, float)
+
+    def expected_gain(self, belief: np.ndarray, action: str, t: int) -> float:
+        c = self.confusions[action]
+        p_j = belief @ c  # (n_outputs,)
+        post = belief[:, None] * c  # (n_classes, n_outputs), unnormalised b'_j
+        p_t_given_j = post[t] / np.clip(post.sum(axis=0), 1e-12, None)
+        return float(binary_entropy(belief[t]) - (p_j * binary_entropy(p_t_given_j)).sum())
+
+    def listen(self, perform: PerformFn, target: str) -> Heard:
+        t = self.classifier.classes.index(target)
+        belief = self.prior.copy()
+        left = list(self.actions)
+        done: list[str] = []
+        posts: list[list[float]] = []
+        while left:
+            gains = [self.expected_gain(belief, a, t) for a in left]
+            action = left.pop(int(np.argmax(gains)))
+            post = self.classifier.predict_proba([perform(action)], self.sr)[0]
+            done.append(action)
+            posts.append(post.round(4).tolist())
+            belief = belief * self.confusions[action][:, int(np.argmax(post))]
+            belief /= belief.sum()
+            if belief[t] >= self.threshold or belief[t] <= 1 - self.threshold:
+                break
+        decided = self.classifier.classes[int(np.argmax(belief))]
+        return Heard(decided, bool(belief[t] >= 0.5), done, posts, float(belief[t]))
+
+
+class NoAudio:
+    """The baseline: hears nothing; the task logic chooses at random."""
+
+    name = "no-audio"
+
+    def listen(self, perform: PerformFn, target: str) -> Heard:
+        return Heard(None, None)
+
+
+ListenPolicy = FullListen | ActiveListen | NoAudio
+
+
+def _smooth(c: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """Row-normalised confusion counts with add-alpha smoothing (no zero likelihoods)."""
+    c = c + alpha
+    return c / c.sum(axis=1, keepdims=True)

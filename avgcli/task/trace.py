@@ -1,0 +1,122 @@
+"""The trace of a closed-loop run: JSON lines of every step, plus the recorded clips and frames.
+
+Layout of a trace folder (``<dataset>/traces/<run>/``)::
+
+    trace.jsonl                 one JSON object per step: {"t", "episode", "step", ...}
+    clips/<episode>_<n>_<action>.flac + .json    every clip heard, with a record-style sidecar
+    frames/<episode>.png, <episode>_depth.png    the capture each episode was grounded on
+
+Each line is flushed as it is written, so a crash or Ctrl-C leaves a complete trace up to the
+last step; the sidecars use the same fields as ``avg record`` so a run can be built into a data
+set later.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import soundfile as sf
+
+from avgcli.fsio import atomic_write_bytes, atomic_write_json
+
+
+class Trace:
+    """Append-only run log. Use as a context manager so the file is closed on any exit."""
+
+    def __init__(self, folder: Path, meta: dict[str, Any]) -> None:
+        self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
+        self.path = folder / "trace.jsonl"
+        self._f = open(self.path, "a", encoding="utf-8")  # closed in close()
+        self.episode = 0
+        self._clip_n = 0
+        self.step("start", **meta)
+
+    def __enter__(self) -> Trace:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def begin_episode(self, index: int, **info: Any) -> None:
+        self.episode, self._clip_n = index, 0
+        self.step("episode", **info)
+
+    def step(self, kind: str, **fields: Any) -> None:
+        """Write one step. Images (``rgb``, ``depth`` arrays) go to ``frames/`` instead."""
+        rgb = fields.pop("rgb", None)
+        depth = fields.pop("depth", None)
+        if rgb is not None:
+            fields["frame"] = self._frame(rgb, depth)
+        line = {"t": round(time.time(), 3), "episode": self.episode, "step": kind, **fields}
+        self._f.write(json.dumps(line, default=_json_default) + "\n")
+        self._f.flush()
+
+    def clip(self, action: str, samples: np.ndarray, sample_rate: int, meta: dict[str, Any]) -> str:
+        """Store a heard clip as FLAC + sidecar; returns its path relative to the trace."""
+        name = f"{self.episode:04d}_{self._clip_n:02d}_{action}"
+        self._clip_n += 1
+        flac = self.folder / "clips" / f"{name}.flac"
+        buf = io.BytesIO()
+        sf.write(buf, np.clip(samples, -1, 1), sample_rate, format="FLAC", subtype="PCM_16")
+        atomic_write_bytes(flac, buf.getvalue())
+        atomic_write_json(
+            flac.with_suffix(".json"),
+            {
+                "id": f"trace/{self.folder.name}/{name}",
+                "kind": "audio",
+                "object": meta.get("contents"),  # known only where the driver knows the truth
+                "action": action,
+                "episode": self.episode,
+                "sample_rate": sample_rate,
+                "duration_s": round(len(samples) / sample_rate, 6),
+                "meta": meta,
+            },
+        )
+        rel = flac.relative_to(self.folder).as_posix()
+        self.step("perform", action=action, clip=rel)
+        return rel
+
+    def _frame(self, rgb: np.ndarray, depth: np.ndarray | None) -> str:
+        base = self.folder / "frames" / f"{self.episode:04d}"
+        ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        if ok:
+            atomic_write_bytes(base.with_suffix(".png"), png.tobytes())
+        if depth is not None:
+            mm = np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16)
+            ok, png = cv2.imencode(".png", mm)
+            if ok:
+                atomic_write_bytes(base.parent / f"{base.name}_depth.png", png.tobytes())
+        return base.with_suffix(".png").relative_to(self.folder).as_posix()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._f.close()
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def read_trace(path: Path) -> list[dict[str, Any]]:
+    """All steps of a trace file (a torn last line from a hard kill is skipped)."""
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
