@@ -1,12 +1,47 @@
-"""``avg build-dataset``: not built yet (see the project's issues)."""
+"""``avg build-dataset``: recordings -> Parquet tables (audio; scenes and instructions)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-from avgcli.cli.common import fail
+from avgcli.cli.common import DatasetOpt, JsonOpt, console, handle_errors, print_json, progress_bar
+from avgcli.pipeline.build_dataset import BuildDatasetConfig, run_build_dataset
 
 
-def command(ctx: typer.Context) -> None:
-    """Not built yet in this version: exits with code 3."""
-    fail("`avg build-dataset` is not built yet in this version of avg", 3)
+def command(
+    dataset: DatasetOpt = Path("datasets/paper"),
+    import_audio: Annotated[
+        Path | None,
+        typer.Option("--import-audio", help="Import WAV/FLAC recordings from this folder first."),
+    ] = None,
+    pattern: Annotated[
+        str | None,
+        typer.Option(
+            "--pattern",
+            help="File name pattern with {object}, {take}, {action}: '{object}_{take}.wav'.",
+        ),
+    ] = None,
+    action: Annotated[
+        str | None,
+        typer.Option("--action", help="Action of the imported clips when the pattern has none."),
+    ] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Build the data set's tables: tables/audio.parquet (and scene tables when available).
+
+    Splits are deterministic, grouped by take and stratified by content x action.
+    """
+    with handle_errors():
+        cfg = BuildDatasetConfig(
+            dataset=dataset, import_audio=import_audio, pattern=pattern, action=action
+        )
+        with progress_bar("build-dataset", enabled=not json_) as update:
+            result = run_build_dataset(cfg, progress=update, note=lambda s: console.print(s))
+        if json_:
+            print_json(result)
+        else:
+            for name, t in result["tables"].items():
+                console.print(f"{name}: {t['rows']} rows -> {t['path']}")

@@ -1,12 +1,81 @@
-"""``avg train-audio``: not built yet (see the project's issues)."""
+"""``avg train-audio``: train the sound classifier (paper's Bi-GRU or our best recipe)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-from avgcli.cli.common import fail
+from avgcli.cli.common import (
+    DatasetOpt,
+    DeviceOpt,
+    JsonOpt,
+    SeedOpt,
+    console,
+    handle_errors,
+    pin_threads,
+    print_json,
+    progress_bar,
+)
+from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
 
 
-def command(ctx: typer.Context) -> None:
-    """Not built yet in this version: exits with code 3."""
-    fail("`avg train-audio` is not built yet in this version of avg", 3)
+def command(
+    dataset: DatasetOpt = Path("datasets/paper"),
+    recipe: Annotated[
+        str, typer.Option("--recipe", help="paper (the paper's method) or best (ours).")
+    ] = "best",
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Maximum epochs (default: the recipe's).")
+    ] = None,
+    device: DeviceOpt = "cpu",
+    seed: SeedOpt = None,
+    folds: Annotated[
+        int | None, typer.Option("--folds", help="K-fold cross-validation grouped by take.")
+    ] = None,
+    window: Annotated[
+        float | None,
+        typer.Option("--window", help="Cut recordings into windows of this many seconds."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
+    ] = False,
+    out: Annotated[
+        str | None,
+        typer.Option("--out", help="Model folder name under models/ (default audio-RECIPE-SEED)."),
+    ] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Train on tables/audio.parquet; writes models/audio-RECIPE-SEED and makes it active.
+
+    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA).
+    """
+    with handle_errors():
+        pin_threads()
+        cfg = TrainAudioConfig(
+            dataset=dataset,
+            recipe=recipe,
+            epochs=epochs,
+            device=device,
+            seed=seed,
+            folds=folds,
+            window=window,
+            resume=resume,
+            out=out,
+        )
+        import os
+
+        main = int(os.environ.get("RANK", "0")) == 0
+        with progress_bar("train-audio", enabled=main and not json_) as update:
+            result = run_train_audio(cfg, progress=update)
+        if not main:
+            return
+        if json_:
+            print_json(result)
+        else:
+            cv = f", cross-validated {result['cv_accuracy']:.3f}" if "cv_accuracy" in result else ""
+            console.print(
+                f"val accuracy {result['val_accuracy']:.3f}{cv} in "
+                f"{result['train_seconds']:.1f} s -> {result['model_dir']}"
+            )

@@ -1,0 +1,145 @@
+"""A trained sound classifier as later steps use it: ``AudioClassifier.load(model_dir)``.
+
+A model folder holds::
+
+    weights.pt          torch.save(state_dict) — loaded with weights_only=True, never unpickled
+    config.json         recipe, model shape, feature spec, classes, decision method, data hash
+    normalisation.json  per-feature mean and std of the training frames
+    metrics.json        validation (and cross-validation) accuracies, training time
+    MODEL_CARD.md       what it is, what it was trained on (the audio table's hash)
+
+``predict_proba(clips, sample_rate)`` runs the model's whole chain (resample, windows, MFCC,
+deltas, gate, normalisation, network) and returns ``(n_clips, n_classes)`` probabilities;
+:func:`avgcli.audio.decision.decide` turns a bottle's clips into one decision.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from avgcli.audio.decision import decide
+from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
+from avgcli.audio.model import BiGRUClassifier, ModelConfig, pad_batch
+from avgcli.errors import UsageError
+from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
+
+WEIGHTS = "weights.pt"
+CONFIG = "config.json"
+NORMALISATION = "normalisation.json"
+METRICS = "metrics.json"
+CARD = "MODEL_CARD.md"
+
+
+@torch.no_grad()
+def unit_probabilities(
+    model: BiGRUClassifier,
+    units: list[np.ndarray],
+    norm: Normaliser,
+    device: torch.device | str = "cpu",
+    batch_size: int = 128,
+) -> np.ndarray:
+    """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``."""
+    model.eval()
+    out = np.zeros((len(units), model.cfg.n_classes), dtype=np.float64)
+    order = np.argsort([len(u) for u in units], kind="stable")
+    for s in range(0, len(order), batch_size):
+        idx = order[s : s + batch_size]
+        x, lengths = pad_batch([norm(units[i]) for i in idx])
+        logits = model(x.to(device), lengths)
+        out[idx] = torch.softmax(logits.double(), dim=1).cpu().numpy()
+    return out
+
+
+def clip_probabilities(
+    unit_probs: np.ndarray, owner: np.ndarray, n_clips: int, method: str
+) -> np.ndarray:
+    """Combine the windows of each clip (``owner[i]`` = clip of unit i) with ``method``."""
+    if len(owner) == n_clips and np.array_equal(owner, np.arange(n_clips)):
+        return unit_probs
+    out = np.zeros((n_clips, unit_probs.shape[1]))
+    for c in range(n_clips):
+        rows = unit_probs[owner == c]
+        post = decide(rows, method)[1]
+        if method == "vote":  # keep the vote's tie-break visible in the arg-max
+            post = post + 1e-3 * rows.mean(axis=0)
+            post /= post.sum()
+        out[c] = post
+    return out
+
+
+@dataclass
+class AudioClassifier:
+    model: BiGRUClassifier
+    spec: FeatureSpec
+    norm: Normaliser
+    classes: list[str]
+    decision: str = "vote"
+    info: dict[str, Any] = field(default_factory=dict)
+
+    # -- inference ---------------------------------------------------------------------------
+    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+        """Class probabilities ``(n_clips, n_classes)`` of mono clips ``[(n_samples,)]``."""
+        if not clips:
+            return np.zeros((0, len(self.classes)))
+        waves = [np.asarray(c, dtype=np.float32).reshape(-1) for c in clips]
+        if any(len(w) == 0 for w in waves):
+            raise UsageError("predict_proba: a clip holds no samples")
+        if sample_rate != self.spec.sample_rate:
+            from avgcli.audio.importer import resample
+
+            waves = [resample(w, sample_rate, self.spec.sample_rate) for w in waves]
+        units, owner = FeatureExtractor(self.spec).clips(waves)
+        probs = unit_probabilities(self.model, units, self.norm)
+        return clip_probabilities(probs, owner, len(waves), self.decision)
+
+    # -- files -------------------------------------------------------------------------------
+    def save(self, folder: Path, metrics: dict[str, Any], card: str) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        with atomic_path(folder / WEIGHTS) as tmp:
+            torch.save(self.model.state_dict(), tmp)
+        atomic_write_json(folder / NORMALISATION, self.norm.to_json())
+        atomic_write_json(folder / METRICS, metrics)
+        atomic_write_text(folder / CARD, card)
+        atomic_write_json(  # last: a folder with config.json is a finished model
+            folder / CONFIG,
+            {
+                "kind": "audio",
+                "classes": self.classes,
+                "decision": self.decision,
+                "model": self.model.cfg.to_json(),
+                "features": self.spec.to_json(),
+                **self.info,
+            },
+        )
+
+    @classmethod
+    def load(cls, folder: Path | str) -> AudioClassifier:
+        """Load a model folder. Raises UsageError (one line) when it is not one."""
+        folder = Path(folder)
+        if not (folder / CONFIG).is_file() or not (folder / WEIGHTS).is_file():
+            raise UsageError(
+                f"{folder} is not an audio model folder (no {CONFIG} / {WEIGHTS}); "
+                "train one with `avg train-audio`"
+            )
+        try:
+            cfg = json.loads((folder / CONFIG).read_text())
+            norm = Normaliser.from_json(json.loads((folder / NORMALISATION).read_text()))
+            model = BiGRUClassifier(ModelConfig.from_json(cfg["model"]))
+            state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
+            model.load_state_dict(state)
+            spec = FeatureSpec.from_json(cfg["features"])
+        except (OSError, ValueError, KeyError, TypeError, RuntimeError) as e:
+            raise UsageError(
+                f"model folder {folder} is damaged ({type(e).__name__}: {e})"
+            ) from None
+        model.eval()
+        info = {
+            k: v for k, v in cfg.items() if k not in ("classes", "decision", "model", "features")
+        }
+        return cls(model, spec, norm, list(cfg["classes"]), str(cfg["decision"]), info)

@@ -1,0 +1,204 @@
+"""MFCC features (paper, Auditory Model): Hamming window 30 ms, hop 15 ms, 21 coefficients.
+
+Two implementations of the same transform:
+
+* :func:`mfcc_librosa` — the reference, one clip at a time through ``librosa.feature.mfcc``.
+* :class:`TorchMfcc` — the fast path: a batch of clips through ``torch.stft``, the same
+  Slaney mel filterbank (``librosa.filters.mel``), ``power_to_db`` with librosa's per-clip
+  ``top_db`` clamp and an orthonormal DCT-II. It matches librosa to 1e-4 relative
+  (``tests/test_audio_features.py``).
+
+Both return ``(n_mfcc, n_frames)`` per clip with ``n_frames = 1 + n_samples // hop``
+(centred frames, zero padding, as librosa does). Window and hop are given in seconds in the
+manifest and turned into samples here: at 16 kHz, 30 ms = 480 samples, 15 ms = 240 samples.
+
+:func:`add_deltas` stacks first and second time derivatives (librosa's Savitzky-Golay
+``delta`` with width 9), used by the ``best`` recipe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from avgcli.manifest.schema import MfccSettings
+
+#: librosa's defaults that the paper's description leaves open.
+TOP_DB = 80.0
+AMIN = 1e-10
+
+
+@dataclass(frozen=True)
+class FrameGeometry:
+    """Window and hop in samples for a sample rate (the manifest gives seconds)."""
+
+    n_fft: int
+    hop: int
+
+    @classmethod
+    def of(cls, settings: MfccSettings, sample_rate: int) -> FrameGeometry:
+        n_fft = round(settings.window_s * sample_rate)
+        hop = round(settings.hop_s * sample_rate)
+        return cls(n_fft=n_fft, hop=max(1, hop))
+
+    def n_frames(self, n_samples: int) -> int:
+        """Frames of a centred STFT of ``n_samples`` samples."""
+        return 1 + n_samples // self.hop
+
+
+def mfcc_librosa(y: np.ndarray, sample_rate: int, settings: MfccSettings) -> np.ndarray:
+    """Reference MFCC of one mono clip.
+
+    Parameters
+    ----------
+    y : np.ndarray
+        Samples, shape ``(n_samples,)``, float in [-1, 1].
+    sample_rate : int
+        Hz.
+    settings : MfccSettings
+        Window/hop in seconds, coefficient and mel band counts.
+
+    Returns
+    -------
+    np.ndarray
+        ``(n_mfcc, n_frames)`` float32.
+    """
+    import librosa
+
+    g = FrameGeometry.of(settings, sample_rate)
+    out = librosa.feature.mfcc(
+        y=np.asarray(y, dtype=np.float32),
+        sr=sample_rate,
+        n_mfcc=settings.n_mfcc,
+        n_fft=g.n_fft,
+        hop_length=g.hop,
+        window=settings.window,
+        n_mels=settings.n_mels,
+        fmin=settings.fmin,
+        fmax=settings.fmax,
+        center=True,
+        pad_mode="constant",
+        power=2.0,
+    )
+    return out.astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _mel_basis(
+    sample_rate: int, n_fft: int, n_mels: int, fmin: float, fmax: float | None
+) -> np.ndarray:
+    import librosa
+
+    return librosa.filters.mel(
+        sr=sample_rate, n_fft=n_fft, n_mels=n_mels, fmin=fmin, fmax=fmax
+    ).astype(np.float32)
+
+
+def _dct_matrix(n_mfcc: int, n_mels: int) -> np.ndarray:
+    """Orthonormal DCT-II as a matrix ``(n_mfcc, n_mels)`` (scipy ``dct(type=2, norm='ortho')``)."""
+    n = np.arange(n_mels)
+    k = np.arange(n_mfcc)[:, None]
+    basis = np.cos(np.pi / n_mels * (n + 0.5) * k) * np.sqrt(2.0 / n_mels)
+    basis[0] *= 1.0 / np.sqrt(2.0)
+    return basis.astype(np.float64)
+
+
+class TorchMfcc:
+    """Batched MFCC in torch, numerically librosa's transform.
+
+    Call with a batch ``(batch, n_samples)`` of equal-length clips (pad shorter ones and cut
+    the frames with :meth:`FrameGeometry.n_frames`); returns ``(batch, n_mfcc, n_frames)``.
+    """
+
+    def __init__(self, settings: MfccSettings, sample_rate: int, device: str = "cpu") -> None:
+        self.settings = settings
+        self.sample_rate = sample_rate
+        self.geometry = FrameGeometry.of(settings, sample_rate)
+        g = self.geometry
+        self.device = torch.device(device)
+        if settings.window == "hamming":
+            win = torch.hamming_window(g.n_fft, periodic=True, dtype=torch.float32)
+        else:
+            win = torch.hann_window(g.n_fft, periodic=True, dtype=torch.float32)
+        self.window = win.to(self.device)
+        mel = _mel_basis(sample_rate, g.n_fft, settings.n_mels, settings.fmin, settings.fmax)
+        self.mel = torch.from_numpy(mel).to(self.device)  # (n_mels, n_fft // 2 + 1)
+        self.dct = torch.from_numpy(_dct_matrix(settings.n_mfcc, settings.n_mels)).to(
+            self.device, torch.float32
+        )  # (n_mfcc, n_mels)
+
+    @torch.no_grad()
+    def __call__(self, batch: torch.Tensor | np.ndarray) -> torch.Tensor:
+        x = torch.as_tensor(batch, dtype=torch.float32, device=self.device)
+        if x.ndim == 1:
+            x = x[None]
+        g = self.geometry
+        spec = torch.stft(
+            x,
+            n_fft=g.n_fft,
+            hop_length=g.hop,
+            win_length=g.n_fft,
+            window=self.window,
+            center=True,
+            pad_mode="constant",
+            return_complex=True,
+        )  # (batch, n_fft // 2 + 1, n_frames)
+        power = spec.real.square() + spec.imag.square()
+        mel = torch.matmul(self.mel, power)  # (batch, n_mels, n_frames)
+        db = 10.0 * torch.log10(torch.clamp(mel, min=AMIN))
+        peak = db.amax(dim=(1, 2), keepdim=True)
+        db = torch.maximum(db, peak - TOP_DB)
+        return torch.matmul(self.dct, db)  # (batch, n_mfcc, n_frames)
+
+    def clips(self, clips: list[np.ndarray], batch_size: int = 256) -> list[np.ndarray]:
+        """MFCC of clips of any lengths: ``[(n_mfcc, n_frames_i)]`` float32.
+
+        Clips are zero-padded to the longest of their batch (sorted by length first). The
+        padding is the same zeros librosa's centred STFT pads with, it never raises the per-clip
+        ``top_db`` peak, and frames past a clip's end are cut off, so each result equals
+        :func:`mfcc_librosa` of that clip.
+        """
+        g = self.geometry
+        order = sorted(range(len(clips)), key=lambda i: len(clips[i]))
+        result: dict[int, np.ndarray] = {}
+        for start in range(0, len(order), batch_size):
+            idx = order[start : start + batch_size]
+            n = max(len(clips[i]) for i in idx)
+            buf = np.zeros((len(idx), n), dtype=np.float32)
+            for row, i in enumerate(idx):
+                buf[row, : len(clips[i])] = clips[i]
+            feats = self(buf).cpu().numpy()
+            for row, i in enumerate(idx):
+                result[i] = np.ascontiguousarray(feats[row, :, : g.n_frames(len(clips[i]))])
+        return [result[i] for i in range(len(clips))]
+
+
+def add_deltas(feats: np.ndarray, width: int = 9) -> np.ndarray:
+    """Stack MFCC with its first and second derivatives over time.
+
+    Parameters
+    ----------
+    feats : np.ndarray
+        ``(n_mfcc, n_frames)``.
+    width : int
+        Savitzky-Golay window, frames (odd, librosa's default 9); clips shorter than that use
+        the largest odd width that fits (at least 3), a single frame gets zero deltas.
+
+    Returns
+    -------
+    np.ndarray
+        ``(3 * n_mfcc, n_frames)`` float32.
+    """
+    from scipy.signal import savgol_filter
+
+    n = feats.shape[1]
+    w = min(width, n if n % 2 == 1 else n - 1)
+    if w < 3:
+        zeros = np.zeros_like(feats)
+        return np.concatenate([feats, zeros, zeros]).astype(np.float32)
+    d1 = savgol_filter(feats, w, polyorder=2, deriv=1, axis=-1, mode="interp")
+    d2 = savgol_filter(feats, w, polyorder=2, deriv=2, axis=-1, mode="interp")
+    return np.concatenate([feats, d1, d2]).astype(np.float32)

@@ -1,0 +1,67 @@
+"""Training recipes: ``paper`` (exactly the paper's method) and ``best`` (ours).
+
+``paper`` (Auditory Model section): MFCC (Hamming 30 ms, hop 15 ms, 21 coefficients), the
+envelope-threshold noise gate, a Bi-GRU and a softmax classifier; a bottle is decided by the
+majority vote of its four action clips. What the paper leaves open (hidden size, optimiser,
+epochs) takes common defaults: one layer of 64 units, Adam 1e-3, batches of 32, early
+stopping on the validation split.
+
+``best`` keeps the data and the splits and changes the method: MFCC + deltas, a small CNN
+front end, mean+max pooling over time, dropout and weight decay, noise/gain augmentation,
+and posterior fusion (sum of log-probabilities) of the four clips.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Literal
+
+from avgcli.errors import unknown
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    deltas: bool = False
+    hidden: int = 64
+    layers: int = 1
+    dropout: float = 0.0
+    frontend: Literal["none", "cnn"] = "none"
+    pooling: Literal["last", "meanmax"] = "last"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    batch_size: int = 32
+    epochs: int = 40
+    patience: int = 8
+    label_smoothing: float = 0.0
+    augment: bool = False
+    decision: Literal["vote", "fusion"] = "vote"
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+RECIPES: dict[str, Recipe] = {
+    "paper": Recipe(name="paper"),
+    "best": Recipe(
+        name="best",
+        deltas=True,
+        dropout=0.2,
+        frontend="cnn",
+        pooling="meanmax",
+        lr=2e-3,
+        weight_decay=1e-3,
+        epochs=40,
+        patience=10,
+        label_smoothing=0.05,
+        augment=True,
+        decision="fusion",
+    ),
+}
+
+
+def get_recipe(name: str, epochs: int | None = None) -> Recipe:
+    if name not in RECIPES:
+        raise unknown("recipe", name, list(RECIPES), "--recipe")
+    r = RECIPES[name]
+    return replace(r, epochs=epochs) if epochs is not None else r

@@ -1,0 +1,73 @@
+"""``avg build-dataset``: turn a data set's recordings into its Parquet tables.
+
+* the audio table (:mod:`avgcli.audio.table`) from the audio recordings, optionally after
+  importing a lab's own recordings (:mod:`avgcli.audio.importer`);
+* the scene and instruction tables from the scene recordings, through
+  ``avgcli.grounding.tables.build_scene_tables`` (skipped with a note while that step is not
+  built in this version).
+
+With no recordings at all the command stops with one line and writes nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from avgcli.audio.importer import import_audio
+from avgcli.audio.table import build_audio_table
+from avgcli.errors import UsageError
+from avgcli.manifest.io import Dataset
+
+Progress = Callable[[int, int, str], None]
+
+
+@dataclass
+class BuildDatasetConfig:
+    dataset: Path = Path("datasets/paper")
+    import_audio: Path | None = None
+    pattern: str | None = None
+    action: str | None = None
+
+
+def run_build_dataset(
+    cfg: BuildDatasetConfig, progress: Progress | None = None, note: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """Build every table the data set's recordings allow; returns the ``--json`` object."""
+    if cfg.import_audio is not None:
+        if not cfg.pattern:
+            raise UsageError("--import-audio needs --pattern, e.g. --pattern '{object}_{take}.wav'")
+        _, n, created = import_audio(
+            cfg.dataset, cfg.import_audio, cfg.pattern, cfg.action, progress
+        )
+        note(
+            f"imported {n} recordings from {cfg.import_audio}"
+            + (f"; created {cfg.dataset}/manifest.json" if created else "")
+        )
+    elif cfg.pattern or cfg.action:
+        raise UsageError("--pattern and --action go with --import-audio DIR")
+    ds = Dataset.open(cfg.dataset)
+    recs = ds.manifest.recordings
+    n_audio = sum(r.kind == "audio" for r in recs)
+    n_scene = sum(r.kind == "scene" for r in recs)
+    if not recs:
+        raise UsageError(
+            f"data set {ds.root} has no recordings; record some with "
+            f"`avg record --dataset {ds.root} --all` or import them with --import-audio DIR"
+        )
+    tables: dict[str, dict[str, Any]] = {}
+    if n_audio:
+        entry = build_audio_table(ds, progress)
+        tables["audio"] = {"path": str(ds.path(entry.path)), "rows": entry.rows}
+    if n_scene:
+        try:
+            from avgcli.grounding.tables import build_scene_tables  # type: ignore[import-not-found]
+        except ImportError:
+            note("scene tables skipped: the grounding step is not built in this version")
+        else:
+            for name, info in build_scene_tables(ds, progress).items():
+                tables[name] = info
+    ds.save()
+    return {"dataset": str(ds.root), "tables": tables}
