@@ -1,0 +1,281 @@
+"""The closed loop with a fake cell: task logic per type, policies, success, faults, traces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target
+from avgcli.grounding.parse import parse_instruction
+from avgcli.layout import Layout, SceneObject
+from avgcli.manifest.io import load_manifest
+from avgcli.task.episode import Truth, judge, run_episode
+from avgcli.task.listen import ActiveListen, FullListen, NoAudio, decide_contents
+from avgcli.task.trace import Trace, read_trace
+
+from .conftest import PAPER
+
+M = load_manifest(PAPER)
+CLASSES = M.content_names
+ACTIONS = {
+    a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, 0.01) for a in M.actions
+}
+
+
+def _obj(i: str, cls: str, u: float, v: float, **kw: Any) -> SceneObject:
+    return SceneObject(
+        id=i,
+        cls=cls,
+        box=(u - 10, v - 10, u + 10, v + 10),
+        centre=(u, v),
+        position=(u / 1000, v / 1000, 0.1),
+        **kw,
+    )
+
+
+def table(contents: list[str]) -> Layout:
+    objs = [
+        _obj(f"bottle_{k}", "bottle", 40 + 40 * k, 60, contents=c, fill=0.5)
+        for k, c in enumerate(contents)
+    ]
+    objs += [
+        _obj("bowl_0", "bowl", 60, 200, colour="green"),
+        _obj("bowl_1", "bowl", 200, 200, colour="red"),
+    ]
+    return Layout(scene_type=1, objects=objs)
+
+
+class FakeCell(Driver):
+    """A cell whose clips carry the contents index in their samples (for a fake classifier)."""
+
+    name = "fake"
+
+    def __init__(self, layout: Layout, fail_on: str | None = None) -> None:
+        super().__init__({})
+        self.world, self.fail_on, self.held = layout, fail_on, None
+        self.log: list[str] = []
+
+    def _cmd(self, what: str) -> None:
+        self.log.append(what)
+        if what == self.fail_on:
+            raise DriverError(f"injected fault in {what}")
+
+    def capture(self) -> Frame:
+        return Frame(
+            np.zeros((8, 8, 3), np.uint8),
+            np.zeros((8, 8), np.float32),
+            0.0,
+            Layout.from_json(self.world.to_json()),
+        )
+
+    def _at(self, t: Target, cls: str) -> SceneObject:
+        objs = [o for o in self.world.objects if o.cls == cls and o.in_bowl is None]
+        return min(objs, key=lambda o: np.hypot(o.centre[0] - t.pixel[0], o.centre[1] - t.pixel[1]))
+
+    def pick(self, target: Target) -> None:
+        self._cmd("pick")
+        self.held = self._at(target, "bottle")
+
+    def perform(self, action: ActionSpec) -> Clip:
+        self._cmd(action.name)
+        assert self.held is not None and self.held.contents is not None
+        value = (CLASSES.index(self.held.contents) + 1) / 100
+        return Clip(np.full(160, value, np.float32), 16000, action.name, 0.0, 0.01)
+
+    def place(self, target: Target) -> None:
+        self._cmd("place")
+        assert self.held is not None
+        self.world.get(self.held.id).in_bowl = self._at(target, "bowl").id
+        self.held = None
+
+    def put_back(self) -> None:
+        self._cmd("put_back")
+        self.held = None
+
+    def home(self) -> None:
+        self.log.append("home")
+
+    @property
+    def holding(self) -> bool:
+        return self.held is not None
+
+
+class FakeClassifier:
+    classes = CLASSES
+
+    def __init__(self, wrong_on: set[str] | None = None) -> None:
+        self.wrong_on = wrong_on or set()
+
+    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+        out = np.full((len(clips), len(CLASSES)), 0.01)
+        for i, c in enumerate(clips):
+            k = round(float(c.mean()) * 100) - 1
+            out[i, k] = 0.89
+        return out / out.sum(axis=1, keepdims=True)
+
+
+@dataclass
+class G:
+    cls: str
+    box: tuple[float, float, float, float]
+    centre: tuple[float, float]
+    position: tuple[float, float, float]
+    score: float = 1.0
+
+
+@dataclass
+class Grounding:
+    parsed: Any
+    candidates: list[G]
+    destination: G | None
+
+
+class OracleGrounder:
+    """Every free bottle is a candidate; the destination is found from the parse."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+
+    def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Grounding:
+        p = parse_instruction(text, M)
+        g = [G("bottle", b.box, b.centre, b.position) for b in self.layout.bottles]
+        dest = [
+            G("bowl", b.box, b.centre, b.position)
+            for b in self.layout.bowls
+            if b.colour == p.destination
+        ]
+        if p.type == "exploratory":
+            g = g[:1]
+        return Grounding(p, g, dest[0] if dest else None)
+
+
+def _episode(
+    contents: list[str],
+    text: str,
+    listener: Any,
+    seed: int = 0,
+    trace: Trace | None = None,
+    fail_on: str | None = None,
+) -> tuple[Any, FakeCell]:
+    lay = table(contents)
+    cell = FakeCell(lay, fail_on)
+    cell.connect()
+    ep = run_episode(
+        cell, OracleGrounder(lay), listener, ACTIONS, text, np.random.default_rng(seed), trace
+    )
+    return ep, cell
+
+
+def full() -> FullListen:
+    return FullListen(FakeClassifier(), list(ACTIONS), 16000, "vote")
+
+
+def test_existence_places_first_holder_and_stops() -> None:
+    ep, cell = _episode(
+        ["pill", "hawthorn", "hawthorn"],
+        "Find the bottle with the hawthorn, put it in the green bowl.",
+        full(),
+    )
+    assert ep.type == "existence" and ep.content == "hawthorn"
+    assert [e.true_id for e in ep.examined] == ["bottle_0", "bottle_1"]
+    assert ep.placed == ["bottle_1"] and ep.sound_actions == 8
+    assert cell.log[:6] == ["pick", "yaw", "roll", "pitch", "shake", "put_back"]
+    truth = Truth(["bottle_0", "bottle_1", "bottle_2"], ["bottle_1", "bottle_2"], "bowl_0")
+    assert judge(ep, truth, cell.world)
+    assert ep.audio_correct == [True, True]
+
+
+def test_classification_places_every_holder() -> None:
+    ep, cell = _episode(
+        ["oyster", "pill", "oyster"], "Find all the oysters, and put them in the red bowl.", full()
+    )
+    assert ep.type == "classification" and sorted(ep.placed) == ["bottle_0", "bottle_2"]
+    assert judge(
+        ep,
+        Truth(["bottle_0", "bottle_1", "bottle_2"], ["bottle_0", "bottle_2"], "bowl_1"),
+        cell.world,
+    )
+    assert not judge(ep, Truth(["bottle_0"], ["bottle_0"], "bowl_0"), cell.world)
+
+
+def test_exploratory_answers_and_puts_back() -> None:
+    ep, cell = _episode(["tablet", "pill"], "Check the bottle on the banana for tablet.", full())
+    assert ep.type == "exploratory" and ep.answer is True and cell.log[-2:] == ["put_back", "home"]
+    assert judge(ep, Truth(["bottle_0"], ["bottle_0"], None, answer=True), cell.world)
+    assert not judge(ep, Truth(["bottle_1"], [], None, answer=False), cell.world)
+
+
+def test_no_audio_baseline_makes_no_sound_and_picks_at_random() -> None:
+    picked = set()
+    for seed in range(12):
+        ep, _ = _episode(
+            ["pill", "capsule", "tablet"],
+            "Find the bottle with the pill, put it in the green bowl.",
+            NoAudio(),
+            seed,
+        )
+        assert ep.sound_actions == 0 and len(ep.placed) == 1
+        picked.add(ep.placed[0])
+    assert picked == {"bottle_0", "bottle_1", "bottle_2"}
+
+
+def test_active_stops_early_with_a_confident_model() -> None:
+    n = len(CLASSES)
+    sharp = {a: np.eye(n) * 200 for a in ACTIONS}
+    act = ActiveListen(FakeClassifier(), list(ACTIONS), 16000, sharp, threshold=0.95)
+    ep, _ = _episode(
+        ["pill", "hawthorn"], "Find the bottle with the hawthorn, put it in the green bowl.", act
+    )
+    assert ep.placed == ["bottle_1"]
+    assert ep.sound_actions == 2  # one action per bottle instead of four
+
+
+def test_active_chooses_the_most_informative_action() -> None:
+    n = len(CLASSES)
+    noisy = np.full((n, n), 1.0) + np.eye(n) * 2
+    conf = {"yaw": noisy, "roll": noisy, "pitch": noisy, "shake": np.eye(n) * 50}
+    act = ActiveListen(FakeClassifier(), list(ACTIONS), 16000, conf)
+    belief = np.full(n, 1 / n)
+    gains = {a: act.expected_gain(belief, a, CLASSES.index("pill")) for a in ACTIONS}
+    assert max(gains, key=gains.get) == "shake"  # type: ignore[arg-type]
+    heard = act.listen(lambda a: np.full(10, (CLASSES.index("pill") + 1) / 100, np.float32), "pill")
+    assert heard.actions[0] == "shake" and heard.is_target
+
+
+def test_vote_and_fusion_decisions() -> None:
+    post = np.array([[0.55, 0.45], [0.55, 0.45], [0.01, 0.99]])
+    assert decide_contents(post, "vote") == 0  # two weak votes beat one sure one
+    assert decide_contents(post, "fusion") == 1  # the summed log-posterior does not
+
+
+def test_fault_mid_task_puts_bottle_back_and_completes_trace(tmp_path: Path) -> None:
+    with Trace(tmp_path / "t", {"test": True}) as trace:
+        trace.begin_episode(0)
+        ep, cell = _episode(
+            ["pill", "hawthorn"],
+            "Find the bottle with the hawthorn, put it in the green bowl.",
+            full(),
+            trace=trace,
+            fail_on="pitch",
+        )
+    assert ep.error is not None and "injected fault in pitch" in ep.error
+    assert not cell.holding and cell.log[-2:] == ["put_back", "home"]
+    steps = [s["step"] for s in read_trace(tmp_path / "t" / "trace.jsonl")]
+    assert steps[:4] == ["start", "episode", "capture", "ground"]
+    assert steps[-3:] == ["safe_put_back", "safe_home", "error"]
+    assert len(list((tmp_path / "t" / "clips").glob("*.flac"))) == 2  # yaw, roll were heard
+    assert not judge(ep, Truth(["bottle_0"], ["bottle_1"], "bowl_0"), cell.world)
+
+
+@pytest.mark.parametrize("wrong_bowl", [True, False])
+def test_judge_wrong_bowl_fails(wrong_bowl: bool) -> None:
+    lay = table(["pill"])
+    lay.get("bottle_0").in_bowl = "bowl_1" if wrong_bowl else "bowl_0"
+    from avgcli.task.episode import EpisodeResult
+
+    ep = EpisodeResult("x", "existence", "pill", "audio-visual")
+    assert judge(ep, Truth(["bottle_0"], ["bottle_0"], "bowl_0"), lay) is (not wrong_bowl)
