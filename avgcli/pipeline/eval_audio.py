@@ -1,0 +1,276 @@
+"""The paper's Table I for a data set's test split (``avg eval-offline --audio-only``).
+
+Rows are the contents and their Average (the mean of the rows, as in the paper); columns are
+*all actions* — a bottle decided from its four clips with the model's decision method (the
+paper: majority vote) — and one column per action, where only that action's clip decides.
+Accuracies are fractions in [0, 1].
+
+``--compare`` evaluates the paper-recipe and the best-recipe models of the data set on the
+same split side by side.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avgcli.audio.cache import cached_features
+from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
+from avgcli.audio.decision import METHODS, decide
+from avgcli.audio.frontend import quiet_warnings
+from avgcli.audio.table import AudioData, load_audio
+from avgcli.errors import UsageError
+from avgcli.manifest.io import Dataset
+from avgcli.report import Report, figure, markdown_table
+
+Progress = Callable[[int, int, str], None]
+PAPER_COLUMNS = ("pitch", "yaw", "roll", "shake")
+
+
+@dataclass
+class EvalAudioConfig:
+    dataset: Path = Path("datasets/paper")
+    model: str | None = None
+    report: Path | None = None
+    compare: bool = False
+    split: str = "test"
+    method: str | None = None  # override the model's decision method
+
+
+def resolve_model(ds: Dataset, model: str | None) -> tuple[str, Path]:
+    """A model key of the manifest or a folder path -> (name, folder)."""
+    m = ds.manifest
+    audio = {k: v for k, v in m.models.items() if v.kind == "audio"}
+    if model is None:
+        key = m.active_models.get("audio")
+        if key is None:
+            raise UsageError(
+                f"data set {ds.root} has no audio model; train one with "
+                f"`avg train-audio --dataset {ds.root}`"
+            )
+        return key, ds.path(audio[key].path)
+    if model in audio:
+        return model, ds.path(audio[model].path)
+    for cand in (Path(model), ds.root / model, ds.root / "models" / model):
+        if (cand / "config.json").is_file():
+            return cand.name, cand
+    known = ", ".join(sorted(audio)) or "none"
+    raise UsageError(f"--model {model!r}: no such audio model folder (the data set has: {known})")
+
+
+def _columns(actions: list[str]) -> list[str]:
+    ordered = [a for a in PAPER_COLUMNS if a in actions]
+    return ordered + [a for a in actions if a not in ordered]
+
+
+def clip_probs_for(
+    clf: AudioClassifier, ds: Dataset, data: AudioData, clips: np.ndarray
+) -> np.ndarray:
+    """``(len(clips), n_classes)`` probabilities of table clips, features from the cache."""
+    units, owner, _ = cached_features(ds.root, data.data_hash, clf.spec, data.waves)
+    keep = np.flatnonzero(np.isin(owner, clips))
+    probs_u = unit_probabilities(clf.model, [units[i] for i in keep], clf.norm)
+    local = {c: i for i, c in enumerate(clips.tolist())}
+    owner_local = np.array([local[o] for o in owner[keep].tolist()], dtype=np.int64)
+    return clip_probabilities(probs_u, owner_local, len(clips), clf.decision)
+
+
+def table1(probs: np.ndarray, clips: np.ndarray, data: AudioData, method: str) -> dict[str, Any]:
+    """Table I from clip probabilities ``(len(clips), n_classes)`` of the clips ``clips``.
+
+    Returns ``{"rows": {content: {"all": x, action: x, ...}}, "average": {...},
+    "confusion": [[...]], "bottles": n}``; the confusion matrix counts all-actions
+    decisions, rows = truth, columns = prediction.
+    """
+    actions = _columns(data.action_names)
+    n_classes = len(data.classes)
+    groups = data.groups[clips]
+    truth = data.objects[clips]
+    act = data.actions[clips]
+    right: dict[int, dict[str, list[bool]]] = {}
+    confusion = np.zeros((n_classes, n_classes), dtype=np.int64)
+    for g in np.unique(groups):
+        rows = np.flatnonzero(groups == g)
+        c = int(truth[rows[0]])
+        pred = decide(probs[rows], method)[0]
+        confusion[c, pred] += 1
+        cell = right.setdefault(c, {k: [] for k in ("all", *actions)})
+        cell["all"].append(pred == c)
+        for r in rows:
+            cell[data.action_names[int(act[r])]].append(int(probs[r].argmax()) == c)
+    out_rows: dict[str, dict[str, float | None]] = {}
+    for c in sorted(right):
+        out_rows[data.classes[c]] = {
+            k: (float(np.mean(v)) if v else None) for k, v in right[c].items()
+        }
+    average: dict[str, float | None] = {}
+    for k in ("all", *actions):
+        vals = [r[k] for r in out_rows.values() if r[k] is not None]
+        average[k] = float(np.mean(vals)) if vals else None
+    return {
+        "rows": out_rows,
+        "average": average,
+        "confusion": confusion.tolist(),
+        "bottles": len(np.unique(groups)),
+        "method": method,
+    }
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{100 * v:.1f}"
+
+
+def table1_markdown(t: dict[str, Any]) -> str:
+    cols = list(t["average"].keys())
+    header = ["content", *[("all actions" if c == "all" else c.capitalize()) for c in cols]]
+    rows = [[name, *[_pct(r[c]) for c in cols]] for name, r in t["rows"].items()]
+    rows.append(["**Average**", *[f"**{_pct(t['average'][c])}**" for c in cols]])
+    return markdown_table(header, rows)
+
+
+def compare_markdown(tables: dict[str, dict[str, Any]]) -> str:
+    names = list(tables)
+    first = tables[names[0]]
+    cols = list(first["average"].keys())
+    header = ["content", *[f"{n} all" for n in names]]
+    rows = [
+        [c, *[_pct(tables[n]["rows"].get(c, {}).get("all")) for n in names]] for c in first["rows"]
+    ]
+    for col in cols:
+        label = "**Average, all actions**" if col == "all" else f"Average, {col} only"
+        rows.append([label, *[_pct(tables[n]["average"][col]) for n in names]])
+    return markdown_table(header, rows)
+
+
+def _figures(rep: Report, t: dict[str, Any], classes: list[str], prefix: str) -> str:
+    conf = np.asarray(t["confusion"], dtype=np.float64)
+    fig, ax = figure(7, 6)
+    norm = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)
+    ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(len(classes)), classes, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(len(classes)), classes, fontsize=8)
+    for i in range(len(classes)):
+        for j in range(len(classes)):
+            if conf[i, j]:
+                ax.text(j, i, int(conf[i, j]), ha="center", va="center", fontsize=7)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(f"all actions ({t['method']}), {t['bottles']} bottles")
+    link1 = rep.add_figure(f"{prefix}confusion", fig, "confusion matrix")
+    fig, ax = figure(6, 3.5)
+    cols = list(t["average"].keys())
+    vals = [100 * (t["average"][c] or 0.0) for c in cols]
+    ax.bar(["all" if c == "all" else c for c in cols], vals, color="#4477aa")
+    for i, v in enumerate(vals):
+        ax.text(i, v + 1, f"{v:.1f}", ha="center", fontsize=8)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("accuracy, %")
+    ax.set_title("Table I average per action")
+    link2 = rep.add_figure(f"{prefix}per_action", fig, "per-action accuracy")
+    return f"{link1}\n\n{link2}"
+
+
+def evaluate_model(
+    ds: Dataset, data: AudioData, folder: Path, split: str, method: str | None
+) -> tuple[AudioClassifier, dict[str, Any]]:
+    clf = AudioClassifier.load(folder)
+    if clf.classes != data.classes:
+        raise UsageError(
+            f"model {folder} knows the classes {clf.classes}, the data set {data.classes}"
+        )
+    clips = np.flatnonzero(data.splits == split)
+    if len(clips) == 0:
+        raise UsageError(f"the audio table has no {split!r} clips; rebuild it with more takes")
+    probs = clip_probs_for(clf, ds, data, clips)
+    t = table1(probs, clips, data, method or clf.decision)
+    t["model"] = str(folder)
+    t["trained_on"] = clf.info.get("data_sha256")
+    return clf, t
+
+
+def _latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
+    best: tuple[str, Path] | None = None
+    stamp = None
+    for key, entry in ds.manifest.models.items():
+        if entry.kind != "audio":
+            continue
+        folder = ds.path(entry.path)
+        try:
+            cfg = json.loads((folder / "config.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if cfg.get("recipe", {}).get("name") == recipe and (stamp is None or entry.created > stamp):
+            best, stamp = (key, folder), entry.created
+    return best
+
+
+def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> dict[str, Any]:
+    """Table I (or the paper/best comparison) on one split; writes the report sections."""
+    quiet_warnings()
+    if cfg.method is not None and cfg.method not in METHODS:
+        raise UsageError(f"--method {cfg.method!r}: use vote or fusion")
+    ds = Dataset.open(cfg.dataset)
+    if cfg.compare:
+        picks = {r: _latest_of_recipe(ds, r) for r in ("paper", "best")}
+        missing = [r for r, p in picks.items() if p is None]
+        if missing:
+            raise UsageError(
+                f"--compare needs a {missing[0]!r} model; train it with "
+                f"`avg train-audio --dataset {ds.root} --recipe {missing[0]}`"
+            )
+        models = {r: p for r, p in picks.items() if p is not None}
+    else:
+        name, folder = resolve_model(ds, cfg.model)
+        models = {name: (name, folder)}
+    data = load_audio(ds)
+    report_dir = cfg.report or ds.root / "reports" / "eval-offline"
+    rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+    tables: dict[str, dict[str, Any]] = {}
+    for i, (label, (_, folder)) in enumerate(models.items()):
+        if progress is not None:
+            progress(i, len(models), label)
+        _clf, t = evaluate_model(ds, data, folder, cfg.split, cfg.method)
+        tables[label] = t
+        stale = t["trained_on"] != data.data_hash
+        note = (
+            f"\n\n*Note: the model was trained on audio table {t['trained_on']}, "
+            f"the data set's table is now {data.data_hash}.*"
+            if stale
+            else ""
+        )
+        figs = _figures(rep, t, data.classes, prefix=f"audio_{label}_" if cfg.compare else "audio_")
+        rep.add_section(
+            f"Table I — {label} ({cfg.split} split, {t['bottles']} bottles, "
+            f"all actions by {t['method']})",
+            f"Model `{folder}`. Accuracy in %.\n\n{table1_markdown(t)}{note}\n\n{figs}",
+        )
+        rep.set(f"audio.{label}.table1", {k: t[k] for k in ("rows", "average", "method")})
+    if cfg.compare:
+        rep.add_section(
+            f"Paper method vs our best recipe ({cfg.split} split)", compare_markdown(tables)
+        )
+    rep.write()
+    if progress is not None:
+        progress(len(models), len(models), "report")
+    result: dict[str, Any] = {"report_dir": str(report_dir)}
+    if cfg.compare:
+        result["compare"] = {
+            k: {"rows": t["rows"], "average": t["average"], "method": t["method"]}
+            for k, t in tables.items()
+        }
+    else:
+        t = next(iter(tables.values()))
+        result["table1"] = {"rows": _all_cols(t["rows"]), "average": t["average"]}
+    result["markdown"] = (
+        compare_markdown(tables) if cfg.compare else table1_markdown(next(iter(tables.values())))
+    )
+    return result
+
+
+def _all_cols(rows: dict[str, dict[str, float | None]]) -> dict[str, dict[str, float | None]]:
+    return {k: dict(v) for k, v in rows.items()}
