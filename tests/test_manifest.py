@@ -141,3 +141,10 @@ def test_manifest_doc_matches_models() -> None:
     from avgcli.manifest.export import MANIFEST_DOC_PATH, manifest_doc_text
 
     assert MANIFEST_DOC_PATH.read_text() == manifest_doc_text(), "run `make schema`"
+
+
+def test_cli_doc_matches_commands() -> None:
+    from avgcli.cli.docs import cli_doc_text
+    from avgcli.manifest.export import CLI_DOC_PATH
+
+    assert CLI_DOC_PATH.read_text() == cli_doc_text(), "run `make schema` to regenerate docs/cli.md"

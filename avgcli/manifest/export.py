@@ -1,4 +1,4 @@
-"""Regenerate the checked-in schema and the paper manifest from the pydantic models.
+"""Regenerate the checked-in schema, the paper manifest, docs/manifest.md and docs/cli.md.
 
 Run ``python -m avgcli.manifest.export`` (or ``make schema``) after changing
 :mod:`avgcli.manifest.schema`; a test fails while the files drift from the code.
@@ -119,13 +119,17 @@ def manifest_doc_text() -> str:
 
 
 MANIFEST_DOC_PATH = REPO / "docs" / "manifest.md"
+CLI_DOC_PATH = REPO / "docs" / "cli.md"
 
 
 def main() -> int:
     atomic_write_text(SCHEMA_PATH, schema_text())
     atomic_write_text(PAPER_MANIFEST_PATH, paper_manifest_text())
     atomic_write_text(MANIFEST_DOC_PATH, manifest_doc_text())
-    for p in (SCHEMA_PATH, PAPER_MANIFEST_PATH, MANIFEST_DOC_PATH):
+    from avgcli.cli.docs import cli_doc_text
+
+    atomic_write_text(CLI_DOC_PATH, cli_doc_text())
+    for p in (SCHEMA_PATH, PAPER_MANIFEST_PATH, MANIFEST_DOC_PATH, CLI_DOC_PATH):
         print(f"wrote {p.relative_to(REPO)}")
     return 0
 
