@@ -1,12 +1,72 @@
-"""``avg train-grounding``: not built yet (see the project's issues)."""
+"""``avg train-grounding``: train the visual-language grounding network."""
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-from avgcli.cli.common import fail
+from avgcli.cli.common import (
+    DatasetOpt,
+    DeviceOpt,
+    JsonOpt,
+    SeedOpt,
+    console,
+    handle_errors,
+    pin_threads,
+    print_json,
+    progress_bar,
+)
 
 
-def command(ctx: typer.Context) -> None:
-    """Not built yet in this version: exits with code 3."""
-    fail("`avg train-grounding` is not built yet in this version of avg", 3)
+def command(
+    dataset: DatasetOpt = Path("datasets/paper"),
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (default 12).")] = None,
+    width: Annotated[
+        float | None, typer.Option("--width", help="Darknet width multiplier (default 1/8).")
+    ] = None,
+    full: Annotated[
+        bool, typer.Option("--full", help="Full Darknet-53 (width 1, blocks 1-2-8-8-4).")
+    ] = False,
+    device: DeviceOpt = "cpu",
+    seed: SeedOpt = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
+    ] = False,
+    out: Annotated[
+        str | None, typer.Option("--out", help="Model folder name under models/.")
+    ] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Train on tables/scenes + instructions; writes models/grounding-... and makes it active.
+
+    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA).
+    """
+    with handle_errors():
+        pin_threads()
+        from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
+
+        cfg = TrainGroundingConfig(
+            dataset=dataset,
+            epochs=epochs,
+            width=width,
+            full=full,
+            device=device,
+            seed=seed,
+            resume=resume,
+            out=out,
+        )
+        main = int(os.environ.get("RANK", "0")) == 0
+        with progress_bar("train-grounding", enabled=main and not json_) as update:
+            result = run_train_grounding(cfg, progress=update)
+        if not main:
+            return
+        if json_:
+            print_json(result)
+        else:
+            console.print(
+                f"val TRA {result['val_tra']:.3f} in {result['train_seconds']:.1f} s "
+                f"-> {result['model_dir']}"
+            )

@@ -1,0 +1,251 @@
+"""Target recognition accuracy (TRA) and the candidate head's mAP@0.5 (issue 4 §4).
+
+An instruction counts when its candidate set is right — every bottle the reference admits is
+found and nothing else is taken for one — and its destination is right (or correctly absent).
+A predicted box is right for a true object when its centre lies inside the true box and
+IoU >= 0.5. mAP@0.5 is the VOC all-point average precision of the candidate head, averaged over
+the classes present in the split's true boxes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from avgcli.grounding.boxes import average_precision, box_iou, box_right
+from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
+from avgcli.grounding.infer import SceneScores, score_scenes, select
+from avgcli.grounding.model import GroundingNet
+from avgcli.grounding.parse import parse_instruction
+from avgcli.grounding.vocab import Vocab
+from avgcli.manifest.io import Dataset
+
+
+def instruction_correct(
+    scores: SceneScores,
+    cands: list[int],
+    dest: int | None,
+    gt_boxes: torch.Tensor,
+    target: torch.Tensor,
+    gt_dest: int,
+) -> bool:
+    """The TRA test for one instruction (indices into ``scores`` and the true objects)."""
+    right = box_right(scores.boxes, gt_boxes) if len(scores.boxes) else None
+    want = target.nonzero().flatten().tolist()
+    if len(cands) != len(want) or right is None:
+        return False
+    used: set[int] = set()
+    for c in cands:
+        hit = [t for t in want if bool(right[c, t]) and t not in used]
+        if not hit:
+            return False
+        used.add(hit[0])
+    if gt_dest < 0:
+        return dest is None
+    return dest is not None and bool(right[dest, gt_dest])
+
+
+def _map50(dets: list[SceneScores], scenes: SceneSet, n_classes: int) -> float:
+    aps = []
+    for c in range(n_classes):
+        scores, correct, n_true = [], [], 0
+        for s, d in enumerate(dets):
+            gt = scenes.boxes[s][scenes.mask[s] & (scenes.classes[s] == c)]
+            n_true += len(gt)
+            sel = (d.classes == c).nonzero().flatten()
+            if len(sel) == 0:
+                continue
+            iou = box_iou(d.boxes[sel], gt) if len(gt) else torch.zeros(len(sel), 0)
+            taken: set[int] = set()
+            order = d.det_scores[sel].argsort(descending=True).tolist()
+            for j in order:
+                ok = False
+                if iou.shape[1]:
+                    best = int(iou[j].argmax())
+                    if float(iou[j, best]) >= 0.5 and best not in taken:
+                        taken.add(best)
+                        ok = True
+                scores.append(float(d.det_scores[sel][j]))
+                correct.append(ok)
+        if n_true:
+            aps.append(average_precision(np.array(scores), np.array(correct, bool), n_true))
+    return float(np.mean(aps)) if aps else float("nan")
+
+
+def evaluate_split(
+    ds: Dataset,
+    net: GroundingNet,
+    vocab: Vocab,
+    split: str = "test",
+    batch: int = 16,
+    keep_examples: int = 0,
+) -> dict[str, Any]:
+    """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
+
+    Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
+    "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
+    """
+    classes = net.cfg.classes
+    scenes = load_scenes(ds, (split,), classes)
+    instr = load_instructions(ds, scenes)
+    per_scene: dict[int, list[int]] = defaultdict(list)
+    for i, s in enumerate(instr.scene.tolist()):
+        per_scene[s].append(i)
+    dets: list[SceneScores] = []
+    ok = np.zeros(len(instr.texts), bool)
+    picked: dict[int, tuple[list[int], int | None]] = {}
+    wants = [parse_instruction(t, ds.manifest).destination is not None for t in instr.texts]
+    S = len(scenes.scene_ids)
+    for k in range(0, S, batch):
+        idx = list(range(k, min(S, k + batch)))
+        texts = [[instr.texts[i] for i in per_scene[s]] for s in idx]
+        out = score_scenes(net, vocab, scenes.images[idx], texts)
+        for s, sc in zip(idx, out, strict=True):
+            dets.append(sc)
+            for j, i in enumerate(per_scene[s]):
+                cands, dest = select(sc, sc.probs[j], classes, wants[i])
+                picked[i] = (cands, dest)
+                ok[i] = instruction_correct(
+                    sc,
+                    cands,
+                    dest,
+                    scenes.boxes[s][: len(scenes.ids[s])],
+                    instr.target[i][: len(scenes.ids[s])],
+                    int(instr.dest[i]),
+                )
+    stype = np.array([scenes.scene_types[s] for s in instr.scene.tolist()])
+    itype = np.array(instr.types)
+    held = np.array(instr.heldout, bool)
+
+    def frac(m: np.ndarray) -> float:
+        return float(ok[m].mean()) if m.any() else float("nan")
+
+    result: dict[str, Any] = {
+        "tra": {str(t): frac(stype == t) for t in sorted(set(stype.tolist()))},
+        "tra_by_type": {t: frac(itype == t) for t in sorted(set(instr.types))},
+        "tra_heldout_phrasings": frac(held),
+        "tra_seen_phrasings": frac(~held),
+        "tra_all": frac(np.ones_like(ok)),
+        "map50": _map50(dets, scenes, len(classes)),
+        "n": {str(t): int((stype == t).sum()) for t in sorted(set(stype.tolist()))},
+        "n_heldout": int(held.sum()),
+        "split": split,
+    }
+    if keep_examples:
+        result["examples"] = _examples(scenes, instr, dets, picked, ok, keep_examples, classes)
+    return result
+
+
+def _examples(
+    scenes: SceneSet,
+    instr: InstructionSet,
+    dets: list[SceneScores],
+    picked: dict[int, tuple[list[int], int | None]],
+    ok: np.ndarray,
+    n: int,
+    classes: list[str],
+) -> list[dict[str, Any]]:
+    """A few instructions per scene type (failures first) with what to draw."""
+    out = []
+    by_type: dict[int, list[int]] = defaultdict(list)
+    for i, s in enumerate(instr.scene.tolist()):
+        by_type[scenes.scene_types[s]].append(i)
+    for _t, items in sorted(by_type.items()):
+        items = sorted(items, key=lambda i: bool(ok[i]))[:n]
+        for i in items:
+            s = int(instr.scene[i])
+            cands, dest = picked[i]
+            d = dets[s]
+            out.append(
+                {
+                    "scene": s,
+                    "scene_id": scenes.scene_ids[s],
+                    "text": instr.texts[i],
+                    "correct": bool(ok[i]),
+                    "candidates": [d.boxes[c].tolist() for c in cands],
+                    "destination": None if dest is None else d.boxes[dest].tolist(),
+                    "detections": [
+                        (d.boxes[j].tolist(), classes[int(d.classes[j])])
+                        for j in range(len(d.boxes))
+                    ],
+                }
+            )
+    return out
+
+
+def draw_example(image: np.ndarray, ex: dict[str, Any]) -> np.ndarray:
+    """RGB image with detections (thin grey), candidates (green) and destination (blue)."""
+    img = cv2.resize(
+        image, (image.shape[1] * 2, image.shape[0] * 2), interpolation=cv2.INTER_NEAREST
+    )
+
+    def rect(b: list[float], col: tuple[int, int, int], t: int) -> None:
+        x0, y0, x1, y1 = (round(v * 2) for v in b)
+        cv2.rectangle(img, (x0, y0), (x1, y1), col, t)
+
+    for b, _ in ex["detections"]:
+        rect(b, (160, 160, 160), 1)
+    for b in ex["candidates"]:
+        rect(b, (0, 220, 0), 2)
+    if ex["destination"] is not None:
+        rect(ex["destination"], (30, 90, 255), 2)
+    return img
+
+
+def write_report_files(
+    ds: Dataset, result: dict[str, Any], folder: Path, title: str = "Grounding"
+) -> list[Path]:
+    """``grounding.md``, ``grounding.json`` and example PNGs in ``folder``; returns the paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    scenes = load_scenes(ds, (result["split"],))
+    lines = [f"## {title}", "", "| scene type | TRA | n |", "|---|---|---|"]
+    for t, v in result["tra"].items():
+        lines.append(f"| {t} | {v:.3f} | {result['n'][t]} |")
+    lines.append(
+        f"| held-out phrasings | {result['tra_heldout_phrasings']:.3f} | {result['n_heldout']} |"
+    )
+    lines += ["", f"mAP@0.5 of the candidate head: {result['map50']:.3f}", ""]
+    paths = []
+    for k, ex in enumerate(result.get("examples", [])):
+        img = scenes.images[ex["scene"]].permute(1, 2, 0).numpy()
+        p = folder / f"grounding_example_{k:02d}.png"
+        cv2.imwrite(str(p), cv2.cvtColor(draw_example(img, ex), cv2.COLOR_RGB2BGR))
+        paths.append(p)
+        mark = "right" if ex["correct"] else "WRONG"
+        lines.append(f"![{ex['text']}]({p.name}) — {ex['scene_id']}: *{ex['text']}* ({mark})")
+        lines.append("")
+    md = folder / "grounding.md"
+    md.write_text("\n".join(lines) + "\n")
+    js = folder / "grounding.json"
+    js.write_text(json.dumps({k: v for k, v in result.items() if k != "examples"}, indent=2))
+    return [md, js, *paths]
+
+
+def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict[str, Any]:
+    """Evaluate the model in ``model_dir`` on the test split.
+
+    ``report``: the report writer (anything with ``add_section(title, markdown, images)``), a
+    folder to write ``grounding.md``/PNGs into, or ``None``.
+
+    Returns ``{"tra": {"1": x, ...}, "tra_heldout_phrasings": x, "map50": x, ...}``.
+    """
+    from avgcli.grounding.train import load_model
+
+    net, vocab = load_model(Path(model_dir))
+    result = evaluate_split(ds, net, vocab, "test", keep_examples=2 if report is not None else 0)
+    if report is not None:
+        if isinstance(report, str | Path):
+            write_report_files(ds, result, Path(report))
+        else:
+            folder = Path(getattr(report, "dir", getattr(report, "root", ".")))
+            paths = write_report_files(ds, result, folder)
+            if hasattr(report, "add_section"):
+                report.add_section("Grounding", paths[0].read_text(), [str(p) for p in paths[2:]])
+    result.pop("examples", None)
+    return result

@@ -1,0 +1,184 @@
+"""Grounding for the closed loop: image + depth + sentence -> candidate bottles and destination.
+
+    g = Grounder.load(model_dir, manifest)
+    out = g.ground(rgb (H, W, 3) uint8, depth (H, W) float32 metres, "Find the bottle ...")
+    out.candidates[0].position   # robot frame, metres
+
+Candidates are the detected bottles whose target score is above ``threshold`` (0.5), best
+first (if none passes, the single best bottle); the destination is the detected bowl with the
+highest destination score when the sentence names a bowl, else ``None``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from avgcli.errors import UsageError
+from avgcli.grounding.data import encode_texts, to_float
+from avgcli.grounding.head import detect
+from avgcli.grounding.model import GroundingNet
+from avgcli.grounding.parse import ParsedInstruction, parse_instruction
+from avgcli.grounding.vocab import Vocab
+from avgcli.manifest.schema import Manifest
+
+
+@dataclass
+class GroundedObject:
+    """One grounded object. ``box`` ``(x0, y0, x1, y1)`` and ``centre`` ``(u, v)`` in pixels,
+    ``position`` robot-frame ``(x, y, z)`` metres (NaN without depth), ``score`` in [0, 1]."""
+
+    cls: str
+    box: tuple[float, float, float, float]
+    centre: tuple[float, float]
+    position: tuple[float, float, float]
+    score: float
+
+
+@dataclass
+class Grounding:
+    parsed: ParsedInstruction
+    candidates: list[GroundedObject]
+    destination: GroundedObject | None
+
+
+@dataclass
+class SceneScores:
+    """Raw outputs for one image: candidates and, per expression, (N, 2) probabilities."""
+
+    boxes: torch.Tensor  # (N, 4)
+    det_scores: torch.Tensor  # (N,)
+    classes: torch.Tensor  # (N,)
+    probs: list[torch.Tensor]  # per expression (N, 2): [target, destination]
+
+
+@torch.no_grad()
+def score_scenes(
+    net: GroundingNet, vocab: Vocab, images: torch.Tensor, texts: list[list[str]]
+) -> list[SceneScores]:
+    """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``."""
+    vis = net.visual(to_float(images))
+    dets = detect(net.head, vis.raw)
+    n_max = max(1, max(len(d[0]) for d in dets))
+    B = len(images)
+    boxes = torch.zeros(B, n_max, 4)
+    classes = torch.zeros(B, n_max, dtype=torch.long)
+    for b, (bx, _, cl) in enumerate(dets):
+        boxes[b, : len(bx)] = bx
+        classes[b, : len(bx)] = cl
+    flat = [t for ts in texts for t in ts]
+    img_index = torch.tensor([b for b, ts in enumerate(texts) for _ in ts], dtype=torch.long)
+    probs_all = torch.zeros(0, n_max, 2)
+    if flat:
+        tok, lengths = encode_texts(vocab, flat)
+        probs_all = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes).sigmoid()
+    out, k = [], 0
+    for b, (bx, sc, cl) in enumerate(dets):
+        n = len(bx)
+        probs = [probs_all[k + j, :n] for j in range(len(texts[b]))]
+        k += len(texts[b])
+        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs))
+    return out
+
+
+def select(
+    scores: SceneScores,
+    probs: torch.Tensor,
+    classes: list[str],
+    wants_destination: bool,
+    threshold: float = 0.5,
+) -> tuple[list[int], int | None]:
+    """Candidate indices (bottles above ``threshold``, best first) and the destination index."""
+    bottle, bowl = classes.index("bottle"), classes.index("bowl")
+    is_bottle = (scores.classes == bottle).nonzero().flatten().tolist()
+    ranked = sorted(is_bottle, key=lambda i: -float(probs[i, 0]))
+    cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
+    dest = None
+    if wants_destination:
+        bowls = (scores.classes == bowl).nonzero().flatten().tolist()
+        if bowls:
+            dest = max(bowls, key=lambda i: float(probs[i, 1]))
+    return cands, dest
+
+
+class Grounder:
+    """A trained grounding model bound to a manifest (its words and camera)."""
+
+    def __init__(self, net: GroundingNet, vocab: Vocab, manifest: Manifest) -> None:
+        self.net = net.eval()
+        self.vocab = vocab
+        self.manifest = manifest
+
+    @classmethod
+    def load(cls, model_dir: Path, manifest: Manifest) -> Grounder:
+        """Load ``model_dir`` (weights.pt, config.json, vocab.json).
+
+        Raises:
+            UsageError: the folder or one of its files is missing.
+        """
+        from avgcli.grounding.train import load_model
+
+        model_dir = Path(model_dir)
+        if not model_dir.is_dir():
+            raise UsageError(
+                f"no grounding model folder {model_dir}; train one with `avg train-grounding`"
+            )
+        net, vocab = load_model(model_dir)
+        return cls(net, vocab, manifest)
+
+    def _check(self, rgb: np.ndarray, depth: np.ndarray | None) -> None:
+        s = self.net.cfg.image_size
+        if not isinstance(rgb, np.ndarray) or rgb.shape != (s, s, 3) or rgb.dtype != np.uint8:
+            shape = getattr(rgb, "shape", None)
+            dtype = getattr(rgb, "dtype", None)
+            raise UsageError(f"scene image must be ({s}, {s}, 3) uint8 RGB, got {shape} {dtype}")
+        if depth is not None and depth.shape != (s, s):
+            raise UsageError(f"depth image must be ({s}, {s}) metres, got {depth.shape}")
+
+    def _object(
+        self, scores: SceneScores, i: int, score: float, depth: np.ndarray | None
+    ) -> GroundedObject:
+        x0, y0, x1, y1 = (float(v) for v in scores.boxes[i])
+        u, v = (x0 + x1) / 2, (y0 + y1) / 2
+        pos = (float("nan"),) * 3
+        if depth is not None and self.manifest.camera is not None:
+            from avgcli.camera import pixel_to_robot
+
+            h, w = depth.shape
+            r0, r1 = int(np.clip(v - 2, 0, h - 1)), int(np.clip(v + 3, 1, h))
+            c0, c1 = int(np.clip(u - 2, 0, w - 1)), int(np.clip(u + 3, 1, w))
+            patch = depth[r0:r1, c0:c1]
+            valid = patch[patch > 0]
+            if valid.size:
+                xyz = pixel_to_robot(self.manifest.camera, np.array([[u, v]]), np.median(valid))
+                pos = tuple(float(c) for c in xyz[0])  # type: ignore[assignment]
+        return GroundedObject(
+            cls=self.net.cfg.classes[int(scores.classes[i])],
+            box=(x0, y0, x1, y1),
+            centre=(u, v),
+            position=pos,  # type: ignore[arg-type]
+            score=score,
+        )
+
+    def ground(self, rgb: np.ndarray, depth: np.ndarray | None, text: str) -> Grounding:
+        """Ground ``text`` in one scene. ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) metres.
+
+        Raises:
+            UsageError: wrong image size or channels, or a sentence with no known words.
+        """
+        self._check(rgb, depth)
+        parsed = parse_instruction(text, self.manifest)
+        img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+        scores = score_scenes(self.net, self.vocab, img, [[text]])[0]
+        probs = scores.probs[0]
+        cands, dest = select(scores, probs, self.net.cfg.classes, parsed.destination is not None)
+        return Grounding(
+            parsed=parsed,
+            candidates=[self._object(scores, i, float(probs[i, 0]), depth) for i in cands],
+            destination=None
+            if dest is None
+            else self._object(scores, dest, float(probs[dest, 1]), depth),
+        )

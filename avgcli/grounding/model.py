@@ -1,0 +1,108 @@
+"""The grounding network: language model + Darknet-53/FPN + fusion + candidate head + region
+attention (the paper's Method section; see docs/grounding.md for the equation-to-code map).
+
+``GroundingNet`` is used in three steps so that one image serves many instructions:
+``visual(images)`` once per image, ``text(tokens, lengths)`` once per instruction, and
+``ground(visual, f_t, img_index, boxes, classes)`` per (image, instruction) pair.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from avgcli.grounding.attention import RegionAttention
+from avgcli.grounding.darknet import Darknet53, FeaturePyramid
+from avgcli.grounding.fusion import PyramidFusion
+from avgcli.grounding.head import CandidateHead
+from avgcli.grounding.language import PhraseAttentionEncoder
+
+FULL = {"width": 1.0, "blocks": [1, 2, 8, 8, 4], "neck_depth": 3}
+SMALL = {"width": 0.125, "blocks": [1, 1, 2, 2, 1], "neck_depth": 1}
+
+
+@dataclass
+class GroundingConfig:
+    """Everything needed to rebuild the network (stored as ``config.json``).
+
+    Attributes:
+        vocab_size: words incl. ``<pad>`` and ``<unk>``.
+        classes: candidate classes (``"bottle"``, ``"bowl"``, landmarks, clutter).
+        anchors: ``(A, 2)`` anchor sizes in pixels (k-means on the training boxes).
+        image_size: input side in pixels (a multiple of 32).
+        width, blocks, neck_depth: Darknet-53/FPN multipliers (see :mod:`darknet`).
+        hidden: Bi-GRU hidden size per direction; dim: fusion width D; heads: attention maps.
+    """
+
+    vocab_size: int
+    classes: list[str]
+    anchors: list[list[float]]
+    image_size: int = 256
+    width: float = SMALL["width"]  # type: ignore[assignment]
+    blocks: list[int] = field(default_factory=lambda: list(SMALL["blocks"]))  # type: ignore[arg-type]
+    neck_depth: int = SMALL["neck_depth"]  # type: ignore[assignment]
+    hidden: int = 64
+    dim: int = 64
+    heads: int = 4
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> GroundingConfig:
+        return cls(**d)
+
+
+@dataclass
+class Visual:
+    """Per-image outputs: pyramid ``f_v`` [(B, C_i, h_i, w_i)] and raw head output."""
+
+    f_v: list[torch.Tensor]
+    raw: torch.Tensor
+
+
+class GroundingNet(nn.Module):
+    def __init__(self, cfg: GroundingConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = Darknet53(cfg.width, tuple(cfg.blocks))
+        self.pyramid = FeaturePyramid(self.backbone.channels, cfg.width, cfg.neck_depth)
+        self.language = PhraseAttentionEncoder(cfg.vocab_size, cfg.hidden)
+        c1, c2, c3 = self.pyramid.out_channels
+        self.fusion = PyramidFusion(self.language.out_dim, [c1, c2, c3], cfg.dim)
+        self.head = CandidateHead(c3, cfg.anchors, len(cfg.classes), stride=8)
+        self.attention = RegionAttention(cfg.dim, c3, len(cfg.classes), cfg.heads)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.cfg.image_size, self.cfg.image_size)
+
+    def visual(self, images: torch.Tensor) -> Visual:
+        """``images`` (B, 3, H, W) float in [0, 1] -> pyramid and candidate-head output."""
+        f_v = self.pyramid(self.backbone(images))
+        return Visual(f_v=f_v, raw=self.head(f_v[2]))
+
+    def text(self, tokens: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """``tokens`` (E, T), ``lengths`` (E,) -> f_t (E, 3V)."""
+        return self.language(tokens, lengths)[0]
+
+    def ground(
+        self,
+        vis: Visual,
+        f_t: torch.Tensor,
+        img_index: torch.Tensor,
+        boxes: torch.Tensor,
+        classes: torch.Tensor,
+    ) -> torch.Tensor:
+        """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
+        with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,)."""
+        f_m = self.fusion([v[img_index] for v in vis.f_v], f_t)
+        s, _ = self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size)
+        return s
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,325 @@
+"""Training of the grounding network: AdamW with a cosine schedule, checkpoints, resume, DDP.
+
+One step takes ``images_per_step`` training scenes and ``expressions_per_image`` of each
+scene's instructions. Loss = YOLO candidate loss on the images + BCE on the target score of
+every true object + BCE on the destination score; the region attention is trained on the true
+boxes (jittered by a few pixels), and at test time runs on the head's NMS candidates.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from avgcli import distributed
+from avgcli.errors import UsageError
+from avgcli.fsio import atomic_path, atomic_write_text
+from avgcli.grounding.boxes import kmeans_anchors
+from avgcli.grounding.data import (
+    InstructionSet,
+    SceneSet,
+    encode_texts,
+    load_instructions,
+    load_scenes,
+    scene_classes,
+    to_float,
+)
+from avgcli.grounding.model import FULL, SMALL, GroundingConfig, GroundingNet
+from avgcli.grounding.vocab import Vocab
+from avgcli.manifest.io import Dataset
+
+Progress = Callable[[int, int, str], None]
+WEIGHTS, CONFIG, VOCAB, CHECKPOINT, TRAIN_INFO = (
+    "weights.pt",
+    "config.json",
+    "vocab.json",
+    "checkpoint.pt",
+    "train.json",
+)
+
+
+@dataclass
+class TrainSettings:
+    """Hyper-parameters (stored in ``train.json``)."""
+
+    epochs: int = 12
+    images_per_step: int = 16
+    expressions_per_image: int = 4
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    warmup_steps: int = 30
+    seed: int = 0
+    full: bool = False
+    width: float | None = None
+    n_anchors: int = 3
+    grounding_weight: float = 1.0
+    jitter_px: float = 2.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class TrainStep(nn.Module):
+    """The whole training loss in one ``forward`` so that DDP sees every parameter."""
+
+    def __init__(self, net: GroundingNet, settings: TrainSettings) -> None:
+        super().__init__()
+        self.net = net
+        self.settings = settings
+
+    def forward(
+        self,
+        images: torch.Tensor,
+        boxes: torch.Tensor,
+        classes: torch.Tensor,
+        mask: torch.Tensor,
+        tokens: torch.Tensor,
+        lengths: torch.Tensor,
+        img_index: torch.Tensor,
+        target: torch.Tensor,
+        dest: torch.Tensor,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        vis = self.net.visual(images)
+        l_det = self.net.head.loss(vis.raw, boxes, classes, mask)
+        jitter = torch.randn_like(boxes) * self.settings.jitter_px
+        s = self.net.ground(vis, self.net.text(tokens, lengths), img_index, boxes + jitter, classes)
+        valid = mask[img_index].float()  # (E, N)
+        l_tgt = (
+            F.binary_cross_entropy_with_logits(s[..., 0], target.float(), reduction="none") * valid
+        ).sum() / valid.sum().clamp(min=1)
+        dest_t = torch.zeros_like(target, dtype=torch.float)
+        has = dest >= 0
+        dest_t[has.nonzero(as_tuple=True)[0], dest[has]] = 1.0
+        l_dst = (
+            F.binary_cross_entropy_with_logits(s[..., 1], dest_t, reduction="none") * valid
+        ).sum() / valid.sum().clamp(min=1)
+        loss = l_det / 10.0 + self.settings.grounding_weight * 4.0 * (l_tgt + l_dst)
+        parts = {
+            "det": float(l_det.detach()),
+            "target": float(l_tgt.detach()),
+            "dest": float(l_dst.detach()),
+        }
+        return loss, parts
+
+
+def cosine_lr(step: int, total: int, warmup: int) -> float:
+    """Learning-rate factor: linear warm-up, then cosine to 0."""
+    if step < warmup:
+        return (step + 1) / warmup
+    p = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, p)))
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def build_config(
+    ds: Dataset, scenes: SceneSet, vocab: Vocab, classes: list[str], s: TrainSettings
+) -> GroundingConfig:
+    arch = dict(FULL if s.full else SMALL)
+    if s.width is not None:
+        arch["width"] = s.width
+    wh = (scenes.boxes[..., 2:] - scenes.boxes[..., :2])[scenes.mask].numpy()
+    anchors = kmeans_anchors(wh, s.n_anchors, seed=s.seed)
+    return GroundingConfig(
+        vocab_size=len(vocab),
+        classes=classes,
+        anchors=[[round(float(a), 2) for a in row] for row in anchors],
+        image_size=int(scenes.images.shape[-1]),
+        width=float(arch["width"]),  # type: ignore[arg-type]
+        blocks=list(arch["blocks"]),  # type: ignore[arg-type]
+        neck_depth=int(arch["neck_depth"]),  # type: ignore[arg-type]
+    )
+
+
+def save_model(folder: Path, net: GroundingNet, vocab: Vocab, info: dict[str, Any]) -> None:
+    """``weights.pt`` (state_dict), ``config.json``, ``vocab.json``, ``train.json``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(folder / WEIGHTS) as tmp:
+        torch.save(net.state_dict(), tmp)
+    atomic_write_text(folder / CONFIG, json.dumps(net.cfg.to_json(), indent=2) + "\n")
+    atomic_write_text(folder / VOCAB, json.dumps(vocab.to_json()) + "\n")
+    atomic_write_text(folder / TRAIN_INFO, json.dumps(info, indent=2, default=str) + "\n")
+
+
+def load_model(folder: Path) -> tuple[GroundingNet, Vocab]:
+    """Rebuild a trained network from its folder (``weights_only`` loading)."""
+    for name in (WEIGHTS, CONFIG, VOCAB):
+        if not (folder / name).is_file():
+            raise UsageError(
+                f"model folder {folder} has no {name}; train one with `avg train-grounding`"
+            )
+    cfg = GroundingConfig.from_json(json.loads((folder / CONFIG).read_text()))
+    net = GroundingNet(cfg)
+    net.load_state_dict(torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True))
+    net.eval()
+    return net, Vocab.from_json(json.loads((folder / VOCAB).read_text()))
+
+
+@dataclass
+class TrainOutcome:
+    net: GroundingNet
+    vocab: Vocab
+    seconds: float
+    steps: int
+    history: list[dict[str, float]]
+
+
+def _batches(
+    scenes: SceneSet, instr: InstructionSet, s: TrainSettings, rng: np.random.Generator
+) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+    """One epoch: shuffled groups of scenes, each with sampled instruction indices."""
+    by_scene: dict[int, list[int]] = {}
+    for i, sc in enumerate(instr.scene.tolist()):
+        by_scene.setdefault(sc, []).append(i)
+    order = rng.permutation(sorted(by_scene))
+    out = []
+    for k in range(0, len(order) - s.images_per_step + 1, s.images_per_step):
+        group = order[k : k + s.images_per_step]
+        picks = [
+            rng.choice(by_scene[g], s.expressions_per_image, replace=len(by_scene[g]) < 4)
+            for g in group
+        ]
+        out.append((group, picks))
+    return out
+
+
+def train_grounding(
+    ds: Dataset,
+    out_dir: Path,
+    settings: TrainSettings,
+    device: str = "cpu",
+    resume: bool = False,
+    progress: Progress | None = None,
+) -> TrainOutcome:
+    """Train on the ``train`` split; rank 0 writes ``out_dir``. See the module docstring."""
+    info = distributed.init(device)
+    dev = distributed.device_for(device, info)
+    seed_everything(settings.seed + info.rank)
+    classes = scene_classes(ds)
+    scenes = load_scenes(ds, ("train",), classes)
+    if len(scenes.scene_ids) < settings.images_per_step:
+        raise UsageError(
+            f"only {len(scenes.scene_ids)} training scenes; need at least "
+            f"{settings.images_per_step} (record more with `avg record --scene N`)"
+        )
+    instr = load_instructions(ds, scenes)
+    vocab = Vocab.build(instr.texts)
+    ckpt_path = out_dir / CHECKPOINT
+    state: dict[str, Any] | None = None
+    if resume:
+        if not ckpt_path.is_file():
+            raise UsageError(f"--resume: no checkpoint at {ckpt_path}; train without --resume")
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        cfg = GroundingConfig.from_json(json.loads(state["config"]))
+        vocab = Vocab.from_json(json.loads(state["vocab"]))
+    else:
+        cfg = build_config(ds, scenes, vocab, classes, settings)
+    net = GroundingNet(cfg).to(dev)
+    step_mod: nn.Module = TrainStep(net, settings)
+    opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    start_epoch, step, history, seconds = 0, 0, [], 0.0
+    if state is not None:
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optim"])
+        start_epoch, step = int(state["epoch"]), int(state["step"])
+        history = json.loads(state["history"])
+        seconds = float(state["seconds"])
+    if info.enabled:
+        step_mod = nn.parallel.DistributedDataParallel(step_mod)
+    tokens_all, lengths_all = encode_texts(vocab, instr.texts)
+    steps_per_epoch = len(scenes.scene_ids) // settings.images_per_step // info.world_size
+    total = steps_per_epoch * settings.epochs
+    net.train()
+    for epoch in range(start_epoch, settings.epochs):
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([settings.seed, epoch])
+        batches = _batches(scenes, instr, settings, rng)[info.rank :: info.world_size]
+        batches = batches[:steps_per_epoch]
+        sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0}
+        for b, (group, picks) in enumerate(batches):
+            for g in opt.param_groups:
+                g["lr"] = settings.lr * cosine_lr(step, total, settings.warmup_steps)
+            g_idx = torch.as_tensor(group, dtype=torch.long)
+            e_idx = torch.as_tensor(np.concatenate(picks), dtype=torch.long)
+            img_index = torch.arange(len(group)).repeat_interleave(settings.expressions_per_image)
+            tok = tokens_all[e_idx]
+            lengths = lengths_all[e_idx]
+            tok = tok[:, : int(lengths.max())]
+            loss, parts = step_mod(
+                to_float(scenes.images[g_idx]).to(dev),
+                scenes.boxes[g_idx].to(dev),
+                scenes.classes[g_idx].to(dev),
+                scenes.mask[g_idx].to(dev),
+                tok.to(dev),
+                lengths,
+                img_index.to(dev),
+                instr.target[e_idx].to(dev),
+                instr.dest[e_idx].to(dev),
+            )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            opt.step()
+            step += 1
+            sums["loss"] += float(loss.detach())
+            for k, v in parts.items():
+                sums[k] += v
+            if progress is not None and info.is_main:
+                progress(
+                    step,
+                    total,
+                    f"epoch {epoch + 1}/{settings.epochs} loss {sums['loss'] / (b + 1):.3f}",
+                )
+        seconds += time.perf_counter() - t0
+        n = max(1, len(batches))
+        history.append(
+            {
+                "epoch": epoch + 1,
+                **{k: distributed.all_reduce_mean(v / n, info) for k, v in sums.items()},
+            }
+        )
+        if info.is_main:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            with atomic_path(ckpt_path) as tmp:
+                torch.save(
+                    {
+                        "model": net.state_dict(),
+                        "optim": opt.state_dict(),
+                        "epoch": epoch + 1,
+                        "step": step,
+                        "seconds": seconds,
+                        "config": json.dumps(cfg.to_json()),
+                        "vocab": json.dumps(vocab.to_json()),
+                        "history": json.dumps(history),
+                    },
+                    tmp,
+                )
+        distributed.barrier(info)
+    net.eval()
+    if info.is_main:
+        save_model(
+            out_dir,
+            net,
+            vocab,
+            {
+                "settings": asdict(settings),
+                "history": history,
+                "train_seconds": seconds,
+                "steps": step,
+                "world_size": info.world_size,
+            },
+        )
+    return TrainOutcome(net=net, vocab=vocab, seconds=seconds, steps=step, history=history)
