@@ -92,7 +92,8 @@ def read_any(path: Path, target_sr: int) -> tuple[np.ndarray, dict]:
         info = sf.info(str(path))
         y, sr = sf.read(str(path), dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, ValueError) as e:
-        raise UsageError(f"{path} is not a readable audio file ({e})") from None
+        reason = str(e).split(">: ")[-1].split(f"{path}: ")[-1].removeprefix("Error : ")
+        raise UsageError(f"{path} is not a readable audio file ({reason})") from None
     if y.shape[0] == 0:
         raise UsageError(f"{path} holds no samples (an empty audio file)")
     if not np.isfinite(y).all():

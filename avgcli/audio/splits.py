@@ -7,8 +7,7 @@ and the set of actions it holds, so every split gets the same mix of content x a
 
 Within a stratum the groups are shuffled with a seeded generator keyed by the stratum's name
 (adding a content does not reshuffle the others) and cut by the fractions, with the counts
-rounded so that the train split gets at least one group and the test split one wherever a
-stratum has three or more.
+rounded so that every split gets at least one group wherever a stratum has three or more.
 """
 
 from __future__ import annotations
@@ -40,25 +39,24 @@ def _strata(
 
 
 def _counts(n: int, fractions: tuple[float, float, float]) -> tuple[int, int, int]:
-    """Largest-remainder rounding of ``n * fractions``; train >= 1, test >= 1 when n >= 3."""
+    """Largest-remainder rounding of ``n * fractions``.
+
+    With three or more groups every split with a non-zero fraction gets at least one (taken
+    from the largest), and the training split always gets one.
+    """
     raw = np.array(fractions, dtype=np.float64) * n
     base = np.floor(raw).astype(int)
     for i in np.argsort(-(raw - base), kind="stable")[: n - base.sum()]:
         base[i] += 1
-    train, val, test = (int(v) for v in base)
-    if n >= 3 and test == 0 and fractions[2] > 0:
-        if val > 0:
-            val -= 1
-        else:
-            train -= 1
-        test += 1
-    if n >= 1 and train == 0:
-        if val > 0:
-            val -= 1
-        elif test > 0:
-            test -= 1
-        train += 1
-    return train, val, test
+    if n >= 3:
+        for i in (2, 1):
+            if base[i] == 0 and fractions[i] > 0:
+                base[int(np.argmax(base))] -= 1
+                base[i] += 1
+    if n >= 1 and base[0] == 0:
+        base[int(np.argmax(base))] -= 1
+        base[0] += 1
+    return int(base[0]), int(base[1]), int(base[2])
 
 
 def _shuffled(items: list[Hashable], seed: int, stratum: Hashable) -> list[Hashable]:

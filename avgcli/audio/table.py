@@ -48,7 +48,8 @@ def decode_audio(data: bytes, what: str) -> tuple[np.ndarray, int]:
     try:
         y, sr = sf.read(io.BytesIO(data), dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, ValueError, TypeError) as e:
-        raise UsageError(f"{what} is not a readable audio file ({e})") from None
+        reason = str(e).split(">: ")[-1].removeprefix("Error : ")
+        raise UsageError(f"{what} is not a readable audio file ({reason})") from None
     if y.shape[0] == 0:
         raise UsageError(f"{what} holds no samples (an empty audio file)")
     return y.mean(axis=1).astype(np.float32), int(sr)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -80,7 +81,7 @@ def command(
             split=split,
             method=method,
         )
-        with progress_bar("eval-offline", enabled=not json_) as update:
+        with progress_bar("eval-offline", enabled=not json_ and sys.stderr.isatty()) as update:
             result = run_eval_audio(cfg, progress=update)
         md = result.pop("markdown")
         if json_:

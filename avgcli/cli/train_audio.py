@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -67,7 +68,9 @@ def command(
         import os
 
         main = int(os.environ.get("RANK", "0")) == 0
-        with progress_bar("train-audio", enabled=main and not json_) as update:
+        with progress_bar(
+            "train-audio", enabled=main and not json_ and sys.stderr.isatty()
+        ) as update:
             result = run_train_audio(cfg, progress=update)
         if not main:
             return

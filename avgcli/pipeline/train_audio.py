@@ -186,7 +186,8 @@ def fit(
     history: list[dict[str, float]] = []
     if resume and checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location="cpu", weights_only=True)
-        if ck.get("model_config") != cfg.to_json() or ck.get("recipe") != recipe.to_json():
+        same_recipe = {**ck.get("recipe", {}), "epochs": recipe.epochs} == recipe.to_json()
+        if ck.get("model_config") != cfg.to_json() or not same_recipe:
             raise UsageError(
                 f"--resume: {checkpoint} was written by another recipe or data; "
                 "drop --resume to start over"

@@ -1,0 +1,195 @@
+"""train-audio and eval-offline --audio-only on a tiny synthetic data set (CPU, one thread)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from avgcli.audio.classifier import AudioClassifier
+from avgcli.audio.decision import decide
+from avgcli.cli.main import app
+from avgcli.manifest.io import Dataset
+from tests.test_audio_data import CLASSES, _json, _one_error_line, burst_clip, make_dataset
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    return make_dataset(tmp_path_factory.mktemp("tiny"), takes=6)
+
+
+def _train(ds: Path, *args: str) -> dict:
+    r = runner.invoke(app, ["train-audio", "-d", str(ds), "--json", *args])
+    assert r.exit_code == 0, r.output
+    return _json(r.stdout)
+
+
+def _weights(folder: str) -> dict[str, torch.Tensor]:
+    return torch.load(Path(folder) / "weights.pt", weights_only=True)
+
+
+def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
+    out = _train(tiny.root, "--recipe", "paper", "--epochs", "12", "--seed", "1")
+    assert set(out) == {"model_dir", "val_accuracy", "train_seconds"}
+    assert 0.0 <= out["val_accuracy"] <= 1.0 and out["val_accuracy"] >= 2 / 3  # chance is 1/3
+    m = Dataset.open(tiny.root).manifest
+    assert m.active_models["audio"] == "audio-paper-1" and m.audio.decision == "vote"
+    folder = Path(out["model_dir"])
+    for name in (
+        "weights.pt",
+        "config.json",
+        "normalisation.json",
+        "metrics.json",
+        "MODEL_CARD.md",
+    ):
+        assert (folder / name).is_file()
+    assert m.tables["audio"].sha256[:16] in (folder / "MODEL_CARD.md").read_text()
+    clf = AudioClassifier.load(folder)
+    assert clf.classes == ["beads", "nails", "rice"]
+    rng = np.random.default_rng(99)
+    clips = [burst_clip(rng, CLASSES["nails"], sr=44100) for _ in range(4)]  # another rate
+    probs = clf.predict_proba(clips, 44100)
+    assert probs.shape == (4, 3) and np.allclose(probs.sum(1), 1)
+    assert clf.classes[decide(probs, "fusion")[0]] == "nails"
+
+
+def test_deterministic_for_a_seed_and_resume_continues(tiny: Dataset) -> None:
+    a = _train(tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "a")
+    b = _train(tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "b")
+    wa, wb = _weights(a["model_dir"]), _weights(b["model_dir"])
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    _train(tiny.root, "--recipe", "best", "--epochs", "2", "--seed", "3", "--out", "c")
+    c = _train(
+        tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "c", "--resume"
+    )
+    wc = _weights(c["model_dir"])
+    assert all(torch.equal(wa[k], wc[k]) for k in wa)
+    hist = json.loads((Path(c["model_dir"]) / "metrics.json").read_text())["history"]
+    assert [h["epoch"] for h in hist] == [0, 1, 2, 3]
+
+
+def test_folds_and_windows(tiny: Dataset) -> None:
+    out = _train(
+        tiny.root,
+        "--recipe",
+        "paper",
+        "--epochs",
+        "3",
+        "--folds",
+        "3",
+        "--window",
+        "0.3",
+        "--out",
+        "cv",
+    )
+    assert 0.0 <= out["cv_accuracy"] <= 1.0
+    metrics = json.loads((Path(out["model_dir"]) / "metrics.json").read_text())
+    assert metrics["folds"] == 3 and len(metrics["cv_folds"]) == 3
+
+
+def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
+    _train(tiny.root, "--recipe", "paper", "--epochs", "6", "--seed", "1")
+    r = runner.invoke(
+        app,
+        [
+            "eval-offline",
+            "-d",
+            str(tiny.root),
+            "--audio-only",
+            "--report",
+            str(tmp_path / "rep"),
+            "--json",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    out = _json(r.stdout)
+    assert out["report_dir"] == str(tmp_path / "rep")
+    rows = out["table1"]["rows"]
+    assert set(rows) == {"beads", "nails", "rice"}
+    assert set(rows["beads"]) == {"all", "roll", "shake"}
+    avg = out["table1"]["average"]
+    assert np.isclose(avg["all"], np.mean([r["all"] for r in rows.values()]))
+    for name in ("report.md", "report.json", "audio_confusion.png", "audio_per_action.png"):
+        assert (tmp_path / "rep" / name).is_file()
+    assert "Table I" in (tmp_path / "rep" / "report.md").read_text()
+    r = runner.invoke(app, ["eval-offline", "-d", str(tiny.root), "--audio-only"])
+    assert r.exit_code == 0 and "| **Average** |" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "needle"),
+    [
+        (["eval-offline", "--audio-only", "--model", "nope"], 2, "no such audio model"),
+        (["eval-offline", "--grounding-only"], 3, "not built yet"),
+        (["train-audio", "--recipe", "papr"], 2, "did you mean 'paper'"),
+        (["train-audio", "--folds", "1"], 2, "at least 2"),
+        (
+            ["train-audio", "--device", "cuda"]
+            if not torch.cuda.is_available()
+            else ["train-audio", "--window", "-1"],
+            2,
+            "cuda" if not torch.cuda.is_available() else "window",
+        ),
+    ],
+)
+def test_bad_input(tiny: Dataset, args: list[str], code: int, needle: str) -> None:
+    r = runner.invoke(app, [args[0], "-d", str(tiny.root), *args[1:]])
+    assert r.exit_code == code
+    assert needle in _one_error_line(r.output)
+
+
+def test_unknown_and_damaged_model_folders(tmp_path: Path) -> None:
+    from avgcli.errors import UsageError
+
+    with pytest.raises(UsageError, match="not an audio model folder"):
+        AudioClassifier.load(tmp_path)
+    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "weights.pt").write_bytes(b"not a torch file")
+    with pytest.raises(UsageError, match="damaged"):
+        AudioClassifier.load(tmp_path)
+
+
+def test_train_without_table_is_one_line(paper_ds: Dataset) -> None:
+    r = runner.invoke(app, ["train-audio", "-d", str(paper_ds.root)])
+    assert r.exit_code == 2 and "build-dataset" in _one_error_line(r.output)
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(tiny: Dataset) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        "29533",
+        "-m",
+        "avgcli",
+        "train-audio",
+        "-d",
+        str(tiny.root),
+        "--recipe",
+        "paper",
+        "--epochs",
+        "2",
+        "--out",
+        "ddp",
+        "--json",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = _json(p.stdout)
+    assert Path(out["model_dir"]).name == "ddp"
+    assert "ddp" in Dataset.open(tiny.root).manifest.models
+    AudioClassifier.load(out["model_dir"])
