@@ -198,40 +198,41 @@ def draw_example(image: np.ndarray, ex: dict[str, Any]) -> np.ndarray:
     return img
 
 
-def write_report_files(
-    ds: Dataset, result: dict[str, Any], folder: Path, title: str = "Grounding"
-) -> list[Path]:
-    """``grounding.md``, ``grounding.json`` and example PNGs in ``folder``; returns the paths."""
+def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
+    """The grounding section (tables and example images, PNGs written into ``folder``)."""
     folder.mkdir(parents=True, exist_ok=True)
     scenes = load_scenes(ds, (result["split"],))
-    lines = [f"## {title}", "", "| scene type | TRA | n |", "|---|---|---|"]
+    by_type = result.get("tra_by_type", {})
+    lines = ["| scene type | TRA | n |", "|---|---|---|"]
     for t, v in result["tra"].items():
         lines.append(f"| {t} | {v:.3f} | {result['n'][t]} |")
     lines.append(
         f"| held-out phrasings | {result['tra_heldout_phrasings']:.3f} | {result['n_heldout']} |"
     )
+    lines += ["", "| instruction type | TRA |", "|---|---|"]
+    lines += [f"| {t} | {v:.3f} |" for t, v in by_type.items()]
     lines += ["", f"mAP@0.5 of the candidate head: {result['map50']:.3f}", ""]
-    paths = []
+    lines += ["Green: candidate bottles; blue: destination; grey: all candidates of the head.", ""]
     for k, ex in enumerate(result.get("examples", [])):
         img = scenes.images[ex["scene"]].permute(1, 2, 0).numpy()
-        p = folder / f"grounding_example_{k:02d}.png"
-        cv2.imwrite(str(p), cv2.cvtColor(draw_example(img, ex), cv2.COLOR_RGB2BGR))
-        paths.append(p)
+        name = f"grounding_example_{k:02d}.png"
+        cv2.imwrite(str(folder / name), cv2.cvtColor(draw_example(img, ex), cv2.COLOR_RGB2BGR))
         mark = "right" if ex["correct"] else "WRONG"
-        lines.append(f"![{ex['text']}]({p.name}) — {ex['scene_id']}: *{ex['text']}* ({mark})")
-        lines.append("")
-    md = folder / "grounding.md"
-    md.write_text("\n".join(lines) + "\n")
-    js = folder / "grounding.json"
-    js.write_text(json.dumps({k: v for k, v in result.items() if k != "examples"}, indent=2))
-    return [md, js, *paths]
+        lines += [
+            f"![{ex['scene_id']}]({name})",
+            "",
+            f"{ex['scene_id']}: *{ex['text']}* ({mark})",
+            "",
+        ]
+    return "\n".join(lines) + "\n"
 
 
 def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
-    ``report``: the report writer (anything with ``add_section(title, markdown, images)``), a
-    folder to write ``grounding.md``/PNGs into, or ``None``.
+    ``report``: an :class:`avgcli.report.Report` (gets a "Grounding" section, example PNGs and
+    ``grounding.*`` values; the caller writes it), a folder (gets ``grounding.md``,
+    ``grounding.json`` and the PNGs), or ``None``.
 
     Returns ``{"tra": {"1": x, ...}, "tra_heldout_phrasings": x, "map50": x, ...}``.
     """
@@ -240,12 +241,15 @@ def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict
     net, vocab = load_model(Path(model_dir))
     result = evaluate_split(ds, net, vocab, "test", keep_examples=2 if report is not None else 0)
     if report is not None:
+        folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)
+        md = report_markdown(ds, result, folder)
+        plain = {k: v for k, v in result.items() if k != "examples"}
         if isinstance(report, str | Path):
-            write_report_files(ds, result, Path(report))
+            (folder / "grounding.md").write_text("## Grounding\n\n" + md)
+            (folder / "grounding.json").write_text(json.dumps(plain, indent=2) + "\n")
         else:
-            folder = Path(getattr(report, "dir", getattr(report, "root", ".")))
-            paths = write_report_files(ds, result, folder)
-            if hasattr(report, "add_section"):
-                report.add_section("Grounding", paths[0].read_text(), [str(p) for p in paths[2:]])
+            report.add_section("Grounding", md)
+            for k, v in plain.items():
+                report.set(f"grounding.{k}", v)
     result.pop("examples", None)
     return result

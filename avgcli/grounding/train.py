@@ -189,7 +189,11 @@ def _batches(
     for k in range(0, len(order) - s.images_per_step + 1, s.images_per_step):
         group = order[k : k + s.images_per_step]
         picks = [
-            rng.choice(by_scene[g], s.expressions_per_image, replace=len(by_scene[g]) < 4)
+            rng.choice(
+                by_scene[g],
+                s.expressions_per_image,
+                replace=len(by_scene[g]) < s.expressions_per_image,
+            )
             for g in group
         ]
         out.append((group, picks))
@@ -210,10 +214,10 @@ def train_grounding(
     seed_everything(settings.seed + info.rank)
     classes = scene_classes(ds)
     scenes = load_scenes(ds, ("train",), classes)
-    if len(scenes.scene_ids) < settings.images_per_step:
+    if len(scenes.scene_ids) < 2 * info.world_size:
         raise UsageError(
-            f"only {len(scenes.scene_ids)} training scenes; need at least "
-            f"{settings.images_per_step} (record more with `avg record --scene N`)"
+            f"only {len(scenes.scene_ids)} training scenes; record more with "
+            "`avg record --scene N` and rebuild the tables"
         )
     instr = load_instructions(ds, scenes)
     vocab = Vocab.build(instr.texts)
@@ -240,7 +244,10 @@ def train_grounding(
     if info.enabled:
         step_mod = nn.parallel.DistributedDataParallel(step_mod)
     tokens_all, lengths_all = encode_texts(vocab, instr.texts)
-    steps_per_epoch = len(scenes.scene_ids) // settings.images_per_step // info.world_size
+    # every rank must see the same number of steps; small data sets shrink the step
+    n_scenes = len({int(i) for i in instr.scene})
+    settings.images_per_step = max(1, min(settings.images_per_step, n_scenes // info.world_size))
+    steps_per_epoch = max(1, n_scenes // settings.images_per_step // info.world_size)
     total = steps_per_epoch * settings.epochs
     net.train()
     for epoch in range(start_epoch, settings.epochs):

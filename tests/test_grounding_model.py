@@ -1,0 +1,118 @@
+"""The network's parts: shapes, the paper's equations, box ops, anchors, AP."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from avgcli.grounding.boxes import (
+    average_precision,
+    box_iou,
+    box_right,
+    kmeans_anchors,
+    nms,
+)
+from avgcli.grounding.fusion import LevelFusion
+from avgcli.grounding.head import CandidateHead, detect
+from avgcli.grounding.language import PhraseAttentionEncoder
+from avgcli.grounding.model import FULL, GroundingConfig, GroundingNet, count_parameters
+
+CLASSES = ["bottle", "bowl", "banana"]
+
+
+def small(size: int = 64) -> GroundingNet:
+    torch.manual_seed(0)
+    cfg = GroundingConfig(vocab_size=12, classes=CLASSES, anchors=[[8, 8], [16, 16]],
+                          image_size=size)  # fmt: skip
+    return GroundingNet(cfg).eval()
+
+
+def test_language_equations() -> None:
+    torch.manual_seed(0)
+    enc = PhraseAttentionEncoder(vocab_size=10, hidden=8)
+    tokens = torch.tensor([[2, 3, 4, 0], [5, 6, 0, 0]])
+    with torch.no_grad():
+        f_t, a = enc(tokens, torch.tensor([3, 2]))
+    assert f_t.shape == (2, 30) and a.shape == (2, 3, 4)
+    assert torch.allclose(a.sum(-1), torch.ones(2, 3))
+    assert float(a[1, :, 2:].abs().sum()) == 0.0  # padding gets no attention
+    # q_m = sum_t a_{m,t} e_t with one-hot e_t: each q_m sums to 1 over the vocabulary
+    assert torch.allclose(f_t.view(2, 3, 10).sum(-1), torch.ones(2, 3))
+
+
+def test_fusion_is_the_papers_product() -> None:
+    torch.manual_seed(0)
+    fuse = LevelFusion(text_dim=6, vis_channels=4, dim=5).eval()
+    f_v, f_t = torch.randn(2, 4, 3, 3), torch.randn(2, 6)
+    lr = torch.nn.functional.leaky_relu
+    want = lr(fuse.W_t(f_t), 0.1)[:, :, None, None] * lr(fuse.W_v(f_v), 0.1)
+    assert torch.allclose(fuse(f_v, f_t), want)
+
+
+def test_small_network_shapes_and_scores() -> None:
+    net = small()
+    with torch.no_grad():
+        vis = net.visual(torch.rand(2, 3, 64, 64))
+        assert [tuple(v.shape[2:]) for v in vis.f_v] == [(2, 2), (4, 4), (8, 8)]
+        f_t = net.text(torch.tensor([[2, 3, 4], [5, 6, 7]]), torch.tensor([3, 3]))
+        boxes = torch.tensor([[[0, 0, 10, 10.0], [20, 20, 40, 40]]] * 2)
+        s = net.ground(vis, f_t, torch.tensor([0, 1]), boxes, torch.tensor([[0, 1]] * 2))
+    assert s.shape == (2, 2, 2)
+    assert len(detect(net.head, vis.raw)) == 2
+
+
+@pytest.mark.slow
+def test_full_configuration_forward_at_256() -> None:
+    cfg = GroundingConfig(vocab_size=80, classes=CLASSES, anchors=[[20, 20]], **FULL)
+    net = GroundingNet(cfg).eval()
+    with torch.no_grad():
+        vis = net.visual(torch.rand(1, 3, 256, 256))
+    assert [tuple(v.shape[1:]) for v in vis.f_v] == [(1024, 8, 8), (512, 16, 16), (256, 32, 32)]
+    assert 40e6 < count_parameters(net.backbone) < 41e6
+
+
+def test_head_loss_decreases_on_one_box() -> None:
+    torch.manual_seed(0)
+    head = CandidateHead(8, [[10.0, 10.0], [30.0, 30.0]], 3)
+    feat = torch.randn(1, 8, 8, 8)
+    gt = torch.tensor([[[20.0, 20.0, 32.0, 32.0]]])
+    cls, mask = torch.tensor([[1]]), torch.tensor([[True]])
+    opt = torch.optim.Adam(head.parameters(), 1e-2)
+    first = None
+    for _ in range(60):
+        loss = head.loss(head(feat), gt, cls, mask)
+        first = first if first is not None else float(loss)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < first / 4
+    boxes, _, classes = detect(head, head(feat))[0]
+    assert int(classes[0]) == 1 and float(box_iou(boxes[:1], gt[0])[0, 0]) > 0.5
+
+
+def test_nms_matches_brute_force() -> None:
+    g = torch.Generator().manual_seed(1)
+    xy = torch.rand(40, 2, generator=g) * 50
+    boxes = torch.cat([xy, xy + 10 + torch.rand(40, 2, generator=g) * 10], 1)
+    scores = torch.rand(40, generator=g)
+    keep = nms(boxes, scores, 0.4).tolist()
+    ref: list[int] = []
+    for i in scores.argsort(descending=True).tolist():
+        if all(float(box_iou(boxes[i : i + 1], boxes[j : j + 1])) <= 0.4 for j in ref):
+            ref.append(i)
+    assert keep == ref
+
+
+def test_box_right_needs_centre_and_iou() -> None:
+    true = torch.tensor([[0.0, 0.0, 10.0, 10.0]])
+    pred = torch.tensor([[1.0, 1.0, 11.0, 11.0], [5.0, 5.0, 25.0, 25.0]])
+    assert box_right(pred, true).flatten().tolist() == [True, False]
+
+
+def test_kmeans_anchors_and_ap() -> None:
+    wh = np.array([[10, 10]] * 20 + [[50, 40]] * 20, float)
+    a = kmeans_anchors(wh, 2)
+    assert np.allclose(a, [[10, 10], [50, 40]])
+    assert average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == 1.0
+    assert average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == 0.25

@@ -1,0 +1,128 @@
+"""Tables, training (checkpoint, resume, DDP), evaluation and the Grounder API on toy scenes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from avgcli.errors import UsageError
+from avgcli.grounding.evaluate import evaluate_grounding
+from avgcli.grounding.infer import Grounder
+from avgcli.grounding.synthetic import write_toy_scenes
+from avgcli.grounding.tables import build_scene_tables
+from avgcli.manifest.io import Dataset
+from avgcli.manifest.paper import paper_manifest
+from avgcli.manifest.schema import SplitCounts
+from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    folder = tmp_path_factory.mktemp("toy")
+    ds = Dataset(folder, paper_manifest(seed=3))
+    assert ds.manifest.instructions is not None
+    for k in ds.manifest.instructions.counts:
+        ds.manifest.instructions.counts[k] = SplitCounts(train=24, val=6, test=6)
+    write_toy_scenes(ds, {"train": 4, "val": 1, "test": 1})
+    build_scene_tables(ds)
+    ds.save()
+    return Dataset.open(folder)
+
+
+@pytest.fixture(scope="module")
+def trained(toy: Dataset) -> dict:
+    cfg = TrainGroundingConfig(dataset=toy.root, epochs=1, seed=0, images_per_step=8)
+    return run_train_grounding(cfg)
+
+
+def test_tables(toy: Dataset) -> None:
+    scenes = pq.read_table(toy.path(toy.manifest.tables["scenes"].path))
+    instr = pq.read_table(toy.path(toy.manifest.tables["instructions"].path))
+    assert scenes.num_rows == 36
+    assert str(scenes.schema.field("image").type) == "struct<bytes: binary, path: string>"
+    feats = json.loads(scenes.schema.metadata[b"huggingface"])["info"]["features"]
+    assert feats["image"] == {"_type": "Image"} and feats["depth"] == {"_type": "Image"}
+    rows = instr.to_pylist()
+    split_of = {r["scene_id"]: r["split"] for r in scenes.to_pylist()}
+    counts: dict[tuple[str, str], int] = {}
+    for r in rows:
+        counts[r["type"], r["split"]] = counts.get((r["type"], r["split"]), 0) + 1
+        assert r["split"] == split_of[r["scene_id"]]  # grouped by scene
+        if r["split"] == "train":
+            assert not r["heldout"]
+    assert counts["existence", "train"] == 24 and counts["classification", "test"] == 6
+
+
+def test_train_outputs_and_manifest(toy: Dataset, trained: dict) -> None:
+    assert set(trained) >= {"model_dir", "val_tra", "train_seconds"}
+    assert 0.0 <= trained["val_tra"] <= 1.0
+    folder = Path(trained["model_dir"])
+    for name in ("weights.pt", "config.json", "vocab.json", "checkpoint.pt"):
+        assert (folder / name).is_file()
+    m = Dataset.open(toy.root).manifest
+    key = m.active_models["grounding"]
+    assert m.models[key].kind == "grounding"
+
+
+def test_resume_continues(toy: Dataset, trained: dict) -> None:
+    cfg = TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, resume=True)
+    out = run_train_grounding(cfg)
+    info = json.loads((Path(out["model_dir"]) / "train.json").read_text())
+    assert [h["epoch"] for h in info["history"]] == [1, 2]
+
+
+def test_grounder_api_and_errors(toy: Dataset, trained: dict) -> None:
+    g = Grounder.load(Path(trained["model_dir"]), toy.manifest)
+    rgb = np.zeros((128, 128, 3), np.uint8)
+    depth = np.ones((128, 128), np.float32)
+    out = g.ground(rgb, depth, "Find the bottle with the hawthorn, put it in the left bowl.")
+    assert out.parsed.content == "hawthorn"
+    for c in out.candidates:
+        assert c.cls == "bottle" and len(c.position) == 3
+    with pytest.raises(UsageError, match="uint8"):
+        g.ground(np.zeros((64, 64, 3), np.uint8), None, "the left bowl")
+    with pytest.raises(UsageError):
+        g.ground(np.zeros((128, 128), np.uint8), None, "the left bowl")
+    with pytest.raises(UsageError):
+        g.ground(rgb, depth, "zork")
+    with pytest.raises(UsageError, match="no grounding model"):
+        Grounder.load(toy.root / "models" / "nope", toy.manifest)
+
+
+def test_evaluate_report(toy: Dataset, trained: dict, tmp_path: Path) -> None:
+    res = evaluate_grounding(toy, Path(trained["model_dir"]), tmp_path)
+    assert set(res["tra"]) == {"1", "2", "3", "4", "5", "6"}
+    assert 0.0 <= res["tra_heldout_phrasings"] <= 1.0
+    assert (tmp_path / "grounding.md").is_file()
+    assert list(tmp_path.glob("grounding_example_*.png"))
+
+
+def test_cli_json_and_missing_dataset(toy: Dataset, tmp_path: Path) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    bad = subprocess.run(
+        [sys.executable, "-m", "avgcli", "train-grounding", "-d", str(tmp_path / "none")],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_ddp_two_cpu_processes(toy: Dataset) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "AVG_THREADS": "1"}
+    run = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+         "--master-port", "29517", "-m", "avgcli", "train-grounding", "-d", str(toy.root),
+         "--epochs", "1", "--out", "ddp", "--json"],
+        capture_output=True, text=True, env=env, cwd=REPO, timeout=240,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    out = json.loads(run.stdout[run.stdout.index("{") :])
+    assert out["model_dir"].endswith("ddp")
