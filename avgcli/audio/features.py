@@ -3,7 +3,7 @@
 Two implementations of the same transform:
 
 * :func:`mfcc_librosa` — the reference, one clip at a time through ``librosa.feature.mfcc``.
-* :class:`TorchMfcc` — the fast path: a batch of clips through ``torch.stft``, the same
+* :class:`TorchMfcc` — the fast path: a batch of clips through a framed ``torch.fft.rfft``, the same
   Slaney mel filterbank (``librosa.filters.mel``), ``power_to_db`` with librosa's per-clip
   ``top_db`` clamp and an orthonormal DCT-II. It matches librosa to 1e-4 relative
   (``tests/test_audio_features.py``).
@@ -125,10 +125,9 @@ class TorchMfcc:
             win = torch.hann_window(g.n_fft, periodic=True, dtype=torch.float32)
         self.window = win.to(self.device)
         mel = _mel_basis(sample_rate, g.n_fft, settings.n_mels, settings.fmin, settings.fmax)
-        self.mel = torch.from_numpy(mel).to(self.device)  # (n_mels, n_fft // 2 + 1)
-        self.dct = torch.from_numpy(_dct_matrix(settings.n_mfcc, settings.n_mels)).to(
-            self.device, torch.float32
-        )  # (n_mfcc, n_mels)
+        self.mel_t = torch.from_numpy(mel.T.copy()).to(self.device)  # (n_fft // 2 + 1, n_mels)
+        dct = _dct_matrix(settings.n_mfcc, settings.n_mels)  # (n_mfcc, n_mels)
+        self.dct_t = torch.from_numpy(dct.T.copy()).to(self.device, torch.float32)
 
     @torch.no_grad()
     def __call__(self, batch: torch.Tensor | np.ndarray) -> torch.Tensor:
@@ -136,22 +135,20 @@ class TorchMfcc:
         if x.ndim == 1:
             x = x[None]
         g = self.geometry
-        spec = torch.stft(
-            x,
-            n_fft=g.n_fft,
-            hop_length=g.hop,
-            win_length=g.n_fft,
-            window=self.window,
-            center=True,
-            pad_mode="constant",
-            return_complex=True,
-        )  # (batch, n_fft // 2 + 1, n_frames)
+        # librosa's centred STFT: zero-pad n_fft // 2 each side, frames every hop samples.
+        # Written as unfold + rfft (what torch.stft does) with frequency as the last axis, so
+        # the power, mel and DCT steps run on contiguous memory.
+        half = g.n_fft // 2
+        xp = torch.nn.functional.pad(x, (half, half))
+        n_frames = 1 + x.shape[1] // g.hop
+        frames = xp.unfold(1, g.n_fft, g.hop)[:, :n_frames] * self.window  # (B, T, n_fft)
+        spec = torch.fft.rfft(frames, dim=-1)  # (B, T, n_fft // 2 + 1)
         power = spec.real.square() + spec.imag.square()
-        mel = torch.matmul(self.mel, power)  # (batch, n_mels, n_frames)
+        mel = torch.matmul(power, self.mel_t)  # (B, T, n_mels)
         db = 10.0 * torch.log10(torch.clamp(mel, min=AMIN))
         peak = db.amax(dim=(1, 2), keepdim=True)
-        db = torch.maximum(db, peak - TOP_DB)
-        return torch.matmul(self.dct, db)  # (batch, n_mfcc, n_frames)
+        db = torch.maximum(db, peak - TOP_DB)  # librosa's per-clip top_db clamp
+        return torch.matmul(db, self.dct_t).transpose(1, 2)  # (B, n_mfcc, T)
 
     def clips(self, clips: list[np.ndarray], batch_size: int = 256) -> list[np.ndarray]:
         """MFCC of clips of any lengths: ``[(n_mfcc, n_frames_i)]`` float32.

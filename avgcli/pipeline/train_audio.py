@@ -49,6 +49,7 @@ from avgcli.seeding import stable_seed
 
 Progress = Callable[[int, int, str], None]
 CHECKPOINT = "checkpoint.pt"
+MIN_LOSS_GAIN = 0.02
 
 
 @dataclass
@@ -243,11 +244,14 @@ def fit(
                 "val_loss": vloss,
             }
         )
+        # Keep the best validation bottle accuracy (ties: the lower loss). Patience counts
+        # epochs without a real gain: a better accuracy, or at equal accuracy a loss lower by
+        # more than MIN_LOSS_GAIN (a saturated accuracy must not train on forever).
+        improved = acc > best_val or (acc == best_val and vloss < best_loss - MIN_LOSS_GAIN)
         if acc > best_val or (acc == best_val and vloss < best_loss):
-            best_val, best_loss, best_epoch, bad = acc, vloss, epoch, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        else:
-            bad += 1
+            best_val, best_loss, best_epoch = acc, vloss, epoch
+        bad = 0 if improved else bad + 1
         if progress is not None:
             progress(epoch + 1, recipe.epochs, f"{label}epoch {epoch + 1} val {acc:.3f}")
         if checkpoint is not None and info.is_main:
