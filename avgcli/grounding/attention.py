@@ -2,16 +2,17 @@
 
 For candidate n with visual feature r_loc_n and the fused map f_m (positions p):
 
-    t_{n,p}  = phi((W_v f_m_p + b_v) (.) (W_t r_loc_n + b_t) + W_o o_{n,p})
+    t_{n,p,h} = phi_h((W_v f_m_p + b_v) (.) (W_t r_loc_n + b_t)) + w_o_h . o_{n,p}
     beta_n   = softmax_p(t_n)
     u_loc_n  = sum_p beta_{n,p} [f_m_p, o_{n,p}]
     s_loc_n  = D(u_loc_n, r_loc_n)           -> (target score, destination score)
 
-phi is LeakyReLU followed by a linear map to ``heads`` attention maps (several heads let a
-bowl look at both neighbours for "middle"); o_{n,p} is the offset of position p from the
-candidate (dx, dy in half image widths, distance, inside the box), which is what makes
-"left of"/"behind" readable from u_loc. r_loc_n is the candidate's visual pyramid feature and
-its fused feature at the box centre, the box geometry and its class. D is a two-layer MLP.
+phi_h is a linear map of the product per attention head (``heads`` maps, so that a bowl can
+look at both neighbours for "middle"), which makes t a multi-head bilinear attention computed
+with batched matrix products; o_{n,p} is the offset of position p from candidate n (dx, dy in
+half image widths, distance, inside the box), which adds a learned locality/direction prior
+and makes "left of" / "behind" readable from u_loc. r_loc_n is the candidate's visual pyramid
+feature and fused feature at its box centre, its box geometry and its class. D is an MLP.
 """
 
 from __future__ import annotations
@@ -72,8 +73,8 @@ class RegionAttention(nn.Module):
         )
         self.W_v = nn.Linear(dim, dim)
         self.W_t = nn.Linear(dim, dim)
-        self.W_o = nn.Linear(OFFSET_DIM, dim)
-        self.phi = nn.Linear(dim, heads)
+        self.W_o = nn.Linear(OFFSET_DIM, heads, bias=False)
+        self.phi = nn.Parameter(torch.randn(heads, dim) / dim**0.5)
         self.D = nn.Sequential(
             nn.Linear(heads * (dim + OFFSET_DIM) + dim, dim), nn.LeakyReLU(0.1), nn.Linear(dim, 2)
         )
@@ -109,9 +110,10 @@ class RegionAttention(nn.Module):
         h, w = ctx.shape[2:]
         ctx = ctx.flatten(2).transpose(1, 2)  # (E, P, D)
         o = offsets(boxes, h, w, size)[img_index]  # o_{n,p} (E, N, P, 4)
-        k = self.W_v(ctx)[:, None]  # W_v f_m + b_v   (E, 1, P, D)
-        q = self.W_t(r)[:, :, None]  # W_t r_loc + b_t (E, N, 1, D)
-        t = self.phi(F.leaky_relu(k * q + self.W_o(o), 0.1))  # (E, N, P, heads)
+        k = self.W_v(ctx)  # W_v f_m + b_v   (E, P, D)
+        q = self.W_t(r)  # W_t r_loc + b_t (E, N, D)
+        qh = q[:, :, None, :] * self.phi[None, None]  # (E, N, heads, D)
+        t = torch.einsum("enhd,epd->enph", qh, k) + self.W_o(o)  # (E, N, P, heads)
         beta = t.softmax(2)
         u = torch.cat(  # u_loc = sum_p beta [f_m_p, o_{n,p}]
             [torch.einsum("enph,epc->enhc", beta, ctx), torch.einsum("enph,enpc->enhc", beta, o)],

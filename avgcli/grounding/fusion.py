@@ -4,7 +4,8 @@
 
 then the levels are merged coarse to fine with 2x upsampling (MCN): the 8 x 8 map is
 upsampled, concatenated with the 16 x 16 one (and an x/y coordinate map, as in FAOA), mixed
-by a 3x3 conv, upsampled again and mixed with the 32 x 32 one by a 1x1 conv -> f_m at stride 8.
+by a 1x1 conv, upsampled again and mixed with the 32 x 32 one -> f_m at stride 8. (Spatial
+context comes from the backbone's receptive field and from the region attention.)
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ class PyramidFusion(nn.Module):
     def __init__(self, text_dim: int, vis_channels: list[int], dim: int) -> None:
         super().__init__()
         self.levels = nn.ModuleList([LevelFusion(text_dim, c, dim) for c in vis_channels])
-        self.merge2 = ConvBN(2 * dim + 2, dim, 3)
+        self.merge2 = ConvBN(2 * dim + 2, dim, 1)
         self.merge3 = ConvBN(2 * dim + 2, dim, 1)
 
     def forward(self, f_v: list[torch.Tensor], f_t: torch.Tensor) -> torch.Tensor:
