@@ -1,0 +1,328 @@
+"""Wrist motion profiles of the four sound-making actions.
+
+An action is a sequence of back-and-forth *strokes* of the wrist joint, each a trapezoidal
+velocity profile limited by the commanded peak angular velocity (paper: 3.14 rad/s) and
+angular acceleration (8 rad/s^2). Besides the kinematics, a profile carries an
+``excitation`` in [0, 1]: how strongly the motion drives the bottle contents at each
+sample. It is the PhISEM "shake energy" input of :mod:`avgcli.drivers.sim.sound`, and its
+shape is what makes the actions sound different:
+
+* ``yaw``   back-and-forth rotation about the vertical axis: the grains mostly slide on the
+  bottom; weak, smeared impacts at the reversals.
+* ``roll``  rotation about the bottle's own axis: the grains tumble continuously (rolling
+  regime of a rotating drum), a steady stream of collisions while the bottle turns.
+* ``pitch`` end-over-end tilting: after each reversal, once the tilt passes the angle of
+  repose, the grains avalanche along the bottle and hit its end: bursty impacts.
+* ``shake`` short, fast strokes: the grain cloud keeps flying when the bottle reverses and
+  hits the wall: strong periodic impacts at every reversal.
+
+Take-to-take variation (stroke amplitude, dwell, lead-in, angle of repose, wobble) comes
+from the caller's ``rng``; the same generator state gives the same profile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+ACTIONS: tuple[str, ...] = ("yaw", "roll", "pitch", "shake")
+
+
+@dataclass(frozen=True)
+class ActionKinematics:
+    """Nominal stroke pattern of one action.
+
+    Attributes
+    ----------
+    stroke_rad : float
+        Joint travel of one stroke, rad.
+    dwell_s : float
+        Pause at each reversal, s.
+    """
+
+    stroke_rad: float
+    dwell_s: float
+
+
+#: Stroke patterns (a 2-s take holds two yaw or pitch strokes, one long roll turn of
+#: ~240 degrees, five shake strokes). Shake uses short strokes: with 8 rad/s^2 a 0.25-rad
+#: stroke is a triangular profile of ~0.35 s peaking at ~1.4 rad/s (the acceleration
+#: limit rules).
+KINEMATICS: dict[str, ActionKinematics] = {
+    "yaw": ActionKinematics(stroke_rad=1.3, dwell_s=0.03),
+    "roll": ActionKinematics(stroke_rad=4.2, dwell_s=0.03),
+    "pitch": ActionKinematics(stroke_rad=1.4, dwell_s=0.05),
+    "shake": ActionKinematics(stroke_rad=0.25, dwell_s=0.0),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class MotionProfile:
+    """Per-sample kinematics and excitation of one performed action.
+
+    Attributes
+    ----------
+    action : str
+        ``"yaw"``, ``"roll"``, ``"pitch"`` or ``"shake"``.
+    sample_rate : int
+        Hz.
+    angular_velocity : float
+        Commanded peak angular velocity, rad/s.
+    angular_acceleration : float
+        Commanded acceleration, rad/s^2.
+    omega : np.ndarray [shape=(n,), dtype=float32]
+        Signed joint angular velocity, rad/s.
+    alpha : np.ndarray [shape=(n,), dtype=float32]
+        Its time derivative, rad/s^2.
+    angle : np.ndarray [shape=(n,), dtype=float32]
+        Joint angle relative to the start, rad.
+    excitation : np.ndarray [shape=(n,), dtype=float32]
+        Energy input to the contents in [0, 1] (PhISEM shake energy; also scales the
+        collision rate).
+    reversals : np.ndarray [shape=(k,), dtype=int64]
+        Sample indices of the first stroke's start and of every stroke's end (velocity
+        through zero: where the grains hit the wall).
+    start : int
+        First moving sample.
+    stop : int
+        Sample where the last stroke ends.
+    """
+
+    action: str
+    sample_rate: int
+    angular_velocity: float
+    angular_acceleration: float
+    omega: np.ndarray
+    alpha: np.ndarray
+    angle: np.ndarray
+    excitation: np.ndarray
+    reversals: np.ndarray
+    start: int
+    stop: int
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples ``n``."""
+        return int(self.omega.shape[0])
+
+    @property
+    def speed(self) -> np.ndarray:
+        """``|omega| / angular_velocity`` in [0, ~1], float32, shape (n,)."""
+        return np.abs(self.omega) / np.float32(max(self.angular_velocity, 1e-6))
+
+
+def pulse_train(
+    index: np.ndarray,
+    amplitude: np.ndarray,
+    n: int,
+    sample_rate: int,
+    attack_s: float,
+    decay_s: float,
+) -> np.ndarray:
+    """Smooth attack-decay pulses (difference of two exponentials) at given samples.
+
+    Parameters
+    ----------
+    index : np.ndarray [shape=(k,), dtype=int]
+        Pulse onsets, samples (those outside ``[0, n)`` are dropped).
+    amplitude : np.ndarray [shape=(k,)]
+        Peak height of each pulse.
+    n : int
+        Output length, samples.
+    sample_rate : int
+        Hz.
+    attack_s, decay_s : float
+        Rise and decay time constants, s (``attack_s < decay_s``).
+
+    Returns
+    -------
+    np.ndarray [shape=(n,), dtype=float64]
+        Sum of the pulses; an isolated pulse peaks at its amplitude.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    amplitude = np.broadcast_to(np.asarray(amplitude, dtype=np.float64), index.shape)
+    keep = (index >= 0) & (index < n)
+    impulses = np.bincount(index[keep], weights=amplitude[keep], minlength=n)[:n]
+    ta, td = attack_s * sample_rate, decay_s * sample_rate
+    pa, pd = np.exp(-1.0 / ta), np.exp(-1.0 / td)
+    # h[m] = pd**m - pa**m peaks at m* = ln(td / ta) ta td / (td - ta): normalise to 1.
+    m_peak = np.log(td / ta) * ta * td / (td - ta)
+    peak = np.exp(-m_peak / td) - np.exp(-m_peak / ta)
+    # 1 / (1 - pd z^-1) - 1 / (1 - pa z^-1) as one second-order filter.
+    out = lfilter([0.0, pd - pa], np.convolve([1.0, -pd], [1.0, -pa]), impulses)
+    return out / peak
+
+
+def _wobble(n: int, sample_rate: int, rng: np.random.Generator, rate_hz: float) -> np.ndarray:
+    """Smooth zero-mean unit-variance random modulation, ~``rate_hz`` changes/s, float32.
+
+    Interpolated on a 32-sample grid and held (2 ms steps at 16 kHz: smooth for an envelope).
+    """
+    knots = max(int(n / sample_rate * rate_hz) + 2, 2)
+    values = rng.standard_normal(knots)
+    step = 32
+    coarse = np.interp(np.linspace(0.0, knots - 1.0, n // step + 1), np.arange(knots), values)
+    return np.repeat(coarse.astype(np.float32), step)[:n]
+
+
+def _velocity(
+    n: int,
+    sample_rate: int,
+    vmax: float,
+    amax: float,
+    kin: ActionKinematics,
+    rng: np.random.Generator,
+    jitter: float,
+) -> tuple[np.ndarray, list[int], list[int]]:
+    """Trapezoidal strokes: signed velocity (n,), stroke starts and stroke ends (samples)."""
+    omega = np.zeros(n)
+    starts: list[int] = []
+    ends: list[int] = []
+    tail = 0.06 * sample_rate
+    t = rng.uniform(0.04, 0.12)  # lead-in before the controller moves, s
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    # The controller tracks the command within ~1-2 %; grip geometry varies the stroke.
+    v = vmax * (1.0 + 0.2 * jitter * rng.standard_normal())
+    a = amax * (1.0 + 0.2 * jitter * rng.standard_normal())
+    while True:
+        travel = kin.stroke_rad * max(1.0 + jitter * rng.standard_normal(), 0.5)
+        if travel >= v * v / a:  # trapezoid: ramp, cruise, ramp
+            peak, t_ramp = v, v / a
+            t_total = 2.0 * t_ramp + travel / v - t_ramp
+        else:  # triangle: the acceleration limit never lets it reach v
+            peak = np.sqrt(travel * a)
+            t_ramp = peak / a
+            t_total = 2.0 * t_ramp
+        # Strokes start on a sample, so the sampled profile keeps |d omega / dt| <= a.
+        i0 = round(t * sample_rate)
+        t = i0 / sample_rate
+        i1 = i0 + int(np.ceil(t_total * sample_rate))
+        if i0 >= n or (starts and i1 > n - tail):
+            break
+        tt = np.arange(min(i1, n) - i0) / sample_rate
+        omega[i0 : i0 + tt.size] = sign * np.clip(
+            np.minimum(a * tt, a * (t_total - tt)), 0.0, peak
+        )
+        starts.append(i0)
+        ends.append(min(i1, n - 1))
+        dwell = kin.dwell_s * max(1.0 + 2.0 * jitter * rng.standard_normal(), 0.0)
+        t += t_total + dwell
+        sign = -sign
+    return omega, starts, ends
+
+
+def motion_profile(
+    action: str,
+    duration_s: float,
+    angular_velocity: float,
+    angular_acceleration: float,
+    sample_rate: int,
+    rng: np.random.Generator,
+    *,
+    timing_jitter: float = 0.06,
+) -> MotionProfile:
+    """The wrist motion of one take and the excitation it gives the bottle's contents.
+
+    Parameters
+    ----------
+    action : str
+        ``"yaw"``, ``"roll"``, ``"pitch"`` or ``"shake"``.
+    duration_s : float > 0
+        Length of the recording, s; strokes are fitted into it (the last one ends before
+        the end, leaving the sound to decay).
+    angular_velocity : float > 0
+        Peak joint angular velocity, rad/s (paper: 3.14).
+    angular_acceleration : float > 0
+        Ramp acceleration, rad/s^2 (paper: 8).
+    sample_rate : int > 0
+        Hz.
+    rng : np.random.Generator
+        Source of the take-to-take timing jitter.
+    timing_jitter : float >= 0
+        Relative standard deviation of stroke travel and dwell (velocity and acceleration
+        vary by a fifth of it); 0 gives the nominal strokes.
+
+    Returns
+    -------
+    MotionProfile
+        Arrays of shape ``(round(duration_s * sample_rate),)``, float32.
+
+    Raises
+    ------
+    ValueError
+        On an unknown action or non-positive duration, velocity or acceleration.
+    """
+    if action not in KINEMATICS:
+        raise ValueError(f"unknown action {action!r}; choose one of {', '.join(ACTIONS)}")
+    if duration_s <= 0 or angular_velocity <= 0 or angular_acceleration <= 0:
+        raise ValueError("duration_s, angular_velocity and angular_acceleration must be > 0")
+    fs = int(sample_rate)
+    n = round(duration_s * fs)
+    jitter = float(timing_jitter)
+    omega, starts, ends = _velocity(
+        n, fs, angular_velocity, angular_acceleration, KINEMATICS[action], rng, jitter
+    )
+    f32 = np.float32
+    omega = omega.astype(f32)
+    alpha = np.zeros_like(omega)  # backward difference, rad/s^2
+    np.subtract(omega[1:], omega[:-1], out=alpha[1:])
+    alpha *= f32(fs)
+    angle = np.cumsum(omega) * f32(1.0 / fs)
+    speed = np.abs(omega) * f32(1.0 / angular_velocity)
+    k = len(starts)
+    # Reversals: the grains keep moving while the bottle decelerates to zero at the end of
+    # every stroke and hit the wall; starting from rest they only lag (half an impact).
+    rev_index = np.asarray([starts[0], *ends] if k else [], dtype=np.int64)
+    rev_amp = np.ones(rev_index.size)
+    if k:
+        rev_amp[0], rev_amp[-1] = 0.5, 0.7
+    rev_amp = rev_amp * np.exp(0.15 * rng.standard_normal(rev_index.size))
+    wobble = _wobble(n, fs, rng, rate_hz=4.0)
+
+    if action == "yaw":
+        # Sliding friction grows with speed; weak, smeared impacts at the reversals.
+        drive = speed * (f32(0.3) + f32(0.06) * wobble)
+        drive += np.clip(np.abs(alpha) * f32(0.1 / angular_acceleration), 0.0, 0.1)
+        drive += pulse_train(rev_index, 0.4 * rev_amp, n, fs, 0.008, 0.05)
+    elif action == "roll":
+        # Rolling regime: a continuous avalanche layer while the bottle turns.
+        drive = speed * (f32(0.5) + f32(0.1) * wobble)
+        drive += pulse_train(rev_index, 0.15 * rev_amp, n, fs, 0.01, 0.06)
+    elif action == "pitch":
+        # The grains rest until the tilt passes the angle of repose beyond the stroke's
+        # middle, then slide (burst) and hit the far end of the bottle (impact).
+        drive = speed * (f32(0.2) + f32(0.04) * wobble)
+        slide_at, hit_at = [], []
+        for i0, i1 in zip(starts, ends, strict=True):
+            travel = np.abs(angle[i0:i1] - angle[i0])
+            repose = 0.2 * max(1.0 + 3.0 * jitter * rng.standard_normal(), 0.3)
+            past = np.flatnonzero(travel >= 0.5 * travel[-1] + repose)
+            onset = i0 + int(past[0]) if past.size else i1
+            slide_at.append(onset)
+            hit_at.append(onset + round(rng.uniform(0.09, 0.17) * fs))
+        m = len(slide_at)
+        strength = np.exp(0.2 * rng.standard_normal(m))
+        drive += pulse_train(np.asarray(slide_at), 0.6 * strength, n, fs, 0.03, 0.08)
+        drive += pulse_train(np.asarray(hit_at), 0.95 * strength, n, fs, 0.003, 0.03)
+    else:  # shake
+        # The bottle is at full acceleration throughout (triangular strokes): the grains
+        # bounce all along, and the whole cloud hits the wall at each reversal.
+        drive = (omega != 0.0) * (f32(0.3) + f32(0.05) * wobble)
+        drive += pulse_train(rev_index, 1.0 * rev_amp, n, fs, 0.003, 0.04)
+    excitation = np.clip(drive, 0.0, 1.0).astype(f32)
+
+    return MotionProfile(
+        action=action,
+        sample_rate=fs,
+        angular_velocity=float(angular_velocity),
+        angular_acceleration=float(angular_acceleration),
+        omega=omega,
+        alpha=alpha,
+        angle=angle,
+        excitation=excitation,
+        reversals=rev_index,
+        start=starts[0] if k else n,
+        stop=ends[-1] if k else n,
+    )
