@@ -66,7 +66,7 @@ def main() -> None:
         cax = fig.add_axes((0.93, 0.1, 0.015, 0.8))
         fig.colorbar(image, cax=cax, label="power (dB re full scale)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=80)
+    fig.savefig(args.out, dpi=60)
     print(f"wrote {args.out}")
 
 
