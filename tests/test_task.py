@@ -279,3 +279,43 @@ def test_judge_wrong_bowl_fails(wrong_bowl: bool) -> None:
 
     ep = EpisodeResult("x", "existence", "pill", "audio-visual")
     assert judge(ep, Truth(["bottle_0"], ["bottle_0"], "bowl_0"), lay) is (not wrong_bowl)
+
+
+class SaysPill:
+    classes = CLASSES
+
+    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+        out = np.full((len(clips), len(CLASSES)), 0.01)
+        out[:, CLASSES.index("pill")] = 0.89
+        return out
+
+
+@pytest.mark.parametrize("fail_after", [2, 4, 7])
+def test_sim_fault_leaves_world_consistent(tmp_path: Path, fail_after: int) -> None:
+    from avgcli.drivers.sim import SimDriver
+
+    sim = SimDriver({"fail_after": str(fail_after)})
+    sim.connect()
+    sim.configure(sample_rate=16000, camera=M.camera, contents=CLASSES)
+    sim.new_scene(M.scene_type(3), seed=5)
+    before = sim.capture().layout
+    assert before is not None
+    listener = FullListen(SaysPill(), list(ACTIONS), 16000, "vote")
+    with Trace(tmp_path / "t", {}) as trace:
+        trace.begin_episode(0)
+        ep = run_episode(
+            sim,
+            OracleGrounder(before),
+            listener,
+            ACTIONS,
+            f"Find all the pills and put them in the {before.bowls[0].colour} bowl.",
+            np.random.default_rng(0),
+            trace,
+        )
+    assert ep.error is not None and "injected fault" in ep.error
+    after = sim.capture().layout
+    assert after is not None and not sim.holding
+    assert sorted(o.id for o in after.objects) == sorted(o.id for o in before.objects)
+    assert all(b.in_bowl in (None, before.bowls[0].id) for b in after.bottles)
+    steps = [s["step"] for s in read_trace(tmp_path / "t" / "trace.jsonl")]
+    assert steps[-1] == "error" and "ground" in steps

@@ -118,17 +118,24 @@ def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
 def scene_split_indices(
     total: dict[SplitName, int], count: int | None
 ) -> Iterator[tuple[int, SplitName]]:
-    """Scene indices per split: split s owns a fixed index range, so index i is always the
-    same scene; ``count`` takes a proportional prefix of every range."""
+    """Scene indices per split. Split s owns a fixed index range, so index i is always the
+    same scene; ``count`` takes a prefix of every range, sized in proportion to the ranges
+    (largest remainder, so the sizes add up to ``count`` exactly)."""
+    splits: list[SplitName] = ["train", "val", "test"]
+    sizes = [total[s] for s in splits]
+    grand = sum(sizes)
+    if count is None or count >= grand:
+        take = sizes
+    else:
+        exact = [count * n / grand for n in sizes]
+        take = [int(x) for x in exact]
+        order = sorted(range(3), key=lambda i: exact[i] - take[i], reverse=True)
+        for i in order[: count - sum(take)]:
+            take[i] += 1
     start = 0
-    grand = sum(total.values())
-    for split in ("train", "val", "test"):
-        n = total[split]  # type: ignore[index]
-        take = n if count is None or grand == 0 else min(n, max(1, round(count * n / grand)))
-        if n == 0:
-            take = 0
-        for i in range(start, start + take):
-            yield i, split  # type: ignore[misc]
+    for split, n, k in zip(splits, sizes, take, strict=True):
+        for i in range(start, start + k):
+            yield i, split
         start += n
 
 

@@ -217,8 +217,6 @@ def _execute(
         return heard
 
     def place(ex: Examined) -> None:
-        if dest is None:
-            raise DriverError("the instruction names no destination bowl that was found")
         driver.place(_target(dest))
         result.placed.append(ex.true_id)
         log("place", candidate=ex.candidate, pixel=list(dest.centre))
@@ -229,6 +227,9 @@ def _execute(
 
     if not cands:
         log("no_candidates")
+        return
+    if dest is None and parsed.type != "exploratory":
+        log("no_destination")  # nothing to place into: fail without touching the table
         return
     no_audio = isinstance(listener, NoAudio)
     if parsed.type == "existence":

@@ -6,8 +6,9 @@ a scene by (seed, scene type), a capture by the scene and how often the world ch
 Options (``--driver-opt key=value``):
     preset: sound preset, ``lab`` (default) or ``clean`` (see docs/sim.md).
     render: render style, ``default`` or ``clean`` (no lighting/sensor noise).
-    fail_after: raise :class:`DriverError` on the N-th motion command (fault injection).
-    timeout_after: raise :class:`DriverTimeout` on the N-th motion command.
+    fail_after: raise :class:`DriverError` on the N-th motion command, once (fault injection;
+        later commands work, so recovery can be tested).
+    timeout_after: raise :class:`DriverTimeout` on the N-th motion command, once.
 """
 
 from __future__ import annotations
@@ -73,9 +74,9 @@ class SimDriver(Driver):
         if not self.connected:
             raise DriverError(f"sim: {what} before connect()")
         self._commands += 1
-        if self.fail_after is not None and self._commands >= self.fail_after:
+        if self.fail_after is not None and self._commands == self.fail_after:
             raise DriverError(f"sim: injected fault during {what} (fail_after={self.fail_after})")
-        if self.timeout_after is not None and self._commands >= self.timeout_after:
+        if self.timeout_after is not None and self._commands == self.timeout_after:
             raise DriverTimeout(f"sim: injected timeout during {what}")
 
     # -- set-up ----------------------------------------------------------------------------
