@@ -38,16 +38,31 @@ schema: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/record_speed.py
 
+# QUICK=1: a small first look (a few minutes); default: the paper's sizes.
 ifeq ($(QUICK),1)
-TAKES := --takes 4
+TAKES    := --takes 6
+SCENES   := --count 40
+GEPOCHS  := --epochs 3
+EPISODES := 10
 else
-TAKES :=
+TAKES    :=
+SCENES   :=
+GEPOCHS  :=
+EPISODES := 50
 endif
 
 demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper
-	$(AVG) record --dataset $(DEMO) --all $(TAKES)
-	@echo "recorded into $(DEMO): $$(find $(DEMO)/raw -name '*.flac' | wc -l) clips"
+	$(AVG) record -d $(DEMO) --all $(TAKES)
+	for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done
+	$(AVG) build-dataset -d $(DEMO)
+	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper
+	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best
+	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
+	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo
+	$(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
+	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
+	@echo "report: $(DEMO)/reports/demo/report.md"
 
 clean-demo:
 	rm -rf $(DEMO)

@@ -35,6 +35,23 @@ def _table(result: RunTaskResult) -> Table:
     return table
 
 
+def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Path:
+    """Append the online comparison (OTSR, sound actions per task) to a report folder."""
+    from avgcli.report import Report, markdown_table
+
+    rep = Report(folder)
+    title = f"Online: scene {scene}" if scene is not None else "Online"
+    rows = [
+        [r.policy, len(r.episodes), f"{r.otsr:.1%}", f"{r.actions_per_task:.2f}"]
+        for r in result.reports
+    ]
+    md = markdown_table(["policy", "episodes", "OTSR", "sound actions / task"], rows)
+    rep.add_section(title, md + f"\n\n{PAPER_ONLINE}. Trace: `{result.trace}`.")
+    key = f"online.scene{scene}" if scene is not None else "online.any"
+    rep.set(key, [r.to_json(result.trace) for r in result.reports])
+    return rep.write()
+
+
 def command(
     instruction: Annotated[str | None, typer.Argument(help="The instruction, in quotes.")] = None,
     dataset: DatasetOpt = Path("datasets/paper"),
@@ -58,6 +75,10 @@ def command(
     ] = None,
     threshold: Annotated[
         float | None, typer.Option("--threshold", help="Active policy: stop at this posterior.")
+    ] = None,
+    report: Annotated[
+        Path | None,
+        typer.Option("--report", help="Add the results as a section of this report folder."),
     ] = None,
     trace: Annotated[
         Path | None, typer.Option("--trace", help="Trace folder (default: dataset/traces/...).")
@@ -95,6 +116,9 @@ def command(
             if scene in (1, 2) or episodes is None:
                 out.print(PAPER_ONLINE)
         console.print(f"trace: {result.trace}")
+        if report is not None:
+            path = add_to_report(report, result, scene)
+            console.print(f"report: {path}")
         if json_:
             if compare:
                 print_json(
