@@ -59,6 +59,12 @@ def write_table(
 
     The caller saves the manifest. Returns the new entry (path, rows, sha256).
     """
+    # Hugging Face `datasets` ignores the feature metadata (ClassLabel, Audio, Image) of a
+    # schema with non-nullable fields, so every field is written nullable.
+    nullable = pa.schema(
+        [f.with_nullable(True) for f in table.schema], metadata=table.schema.metadata
+    )
+    table = table.cast(nullable)
     if features:
         table = table.replace_schema_metadata(with_hf_features(table.schema, features).metadata)
     path = ds.root / TABLE_DIR / f"{name}.parquet"
