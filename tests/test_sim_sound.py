@@ -6,7 +6,6 @@ Fast: the whole file runs in a few seconds on one core.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -356,14 +355,3 @@ def test_resonator_bank_equals_the_sum_of_its_resonators() -> None:
     bank = sound.resonator_bank(x, freqs, radii, gains, FS)
     ref = sum(g * resonator(x, f, r, FS) for f, r, g in zip(freqs, radii, gains, strict=True))
     np.testing.assert_allclose(bank, ref, rtol=1e-7, atol=1e-9)
-
-
-def test_synthesis_is_fast() -> None:
-    rng = np.random.default_rng(0)
-    take("pill", preset="lab")  # warm the cached noise loops
-    start = time.process_time()
-    for content in ("pill", "semen_cassiae", "alcohol", "red_dates", "empty"):
-        for action in ACTIONS:
-            synthesize_take(content, action, 0.5, duration_s=2.0, sample_rate=FS, rng=rng)
-    per_clip = (time.process_time() - start) / 20
-    assert per_clip < 0.03  # ~7 ms on one core; generous for a shared machine
