@@ -115,11 +115,19 @@ def test_cli_json_and_missing_dataset(toy: Dataset, tmp_path: Path) -> None:
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def test_ddp_two_cpu_processes(toy: Dataset) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "AVG_THREADS": "1"}
     run = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
-         "--master-port", "29517", "-m", "avgcli", "train-grounding", "-d", str(toy.root),
+         "--master-port", str(_free_port()), "-m", "avgcli", "train-grounding", "-d", str(toy.root),
          "--epochs", "1", "--out", "ddp", "--json"],
         capture_output=True, text=True, env=env, cwd=REPO, timeout=240,
     )  # fmt: skip

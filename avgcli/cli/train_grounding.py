@@ -23,7 +23,9 @@ from avgcli.cli.common import (
 
 def command(
     dataset: DatasetOpt = Path("datasets/paper"),
-    epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (default 12).")] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Epochs (default 6, about 14 min on two cores).")
+    ] = None,
     width: Annotated[
         float | None, typer.Option("--width", help="Darknet width multiplier (default 1/8).")
     ] = None,

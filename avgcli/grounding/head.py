@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from avgcli.grounding.boxes import batched_nms, box_iou
+from avgcli.grounding.boxes import batched_nms, box_iou, nms
 from avgcli.grounding.darknet import ConvBN
 
 
@@ -53,7 +53,7 @@ class CandidateHead(nn.Module):
     ) -> torch.Tensor:
         """YOLOv3 loss for a batch: each true box goes to its best-shaped anchor at the cell
         holding its centre; objectness BCE everywhere else except predictions already
-        overlapping a true box (IoU > 0.5); BCE on sigmoid(t_xy), MSE on t_wh, class CE.
+        overlapping a true box (IoU > 0.5); BCE on sigmoid(t_xy), MSE on t_wh (x5), class CE (x2).
 
         ``gt_boxes`` (B, N, 4) pixels, ``gt_cls`` (B, N) long, ``gt_mask`` (B, N) bool.
         """
@@ -87,7 +87,7 @@ class CandidateHead(nn.Module):
         l_wh = F.mse_loss(p[:, 3:5], twh, reduction="none").sum(-1)
         l_box = (scale * (l_xy + l_wh)).sum()
         l_cls = F.cross_entropy(p[:, 5:], gt_cls[b_idx, n_idx], reduction="sum")
-        return (l_obj + 5.0 * l_box + l_cls) / B
+        return (l_obj + 5.0 * l_box + 2.0 * l_cls) / B
 
 
 def detect(
@@ -96,9 +96,11 @@ def detect(
     score_threshold: float = 0.25,
     iou_threshold: float = 0.45,
     max_candidates: int = 24,
+    agnostic_iou: float = 0.6,
 ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """Candidates per image after per-class NMS: ``[(boxes (K, 4), scores (K,), classes (K,))]``,
-    best first; score = objectness x class probability."""
+    """Candidates per image after per-class NMS and a class-agnostic NMS at ``agnostic_iou``:
+    ``[(boxes (K, 4), scores (K,), classes (K,))]``, best first; score = objectness x class
+    probability."""
     boxes, obj, cls = head.decode(raw)
     out = []
     for b in range(len(boxes)):
@@ -106,6 +108,8 @@ def detect(
         s = obj[b] * p
         keep = s > score_threshold
         bx, sc, cl = boxes[b][keep], s[keep], c[keep]
-        k = batched_nms(bx, sc, cl, iou_threshold)[:max_candidates]
+        k = batched_nms(bx, sc, cl, iou_threshold)
+        # one object, one class: a second class hypothesis on the same box is dropped
+        k = k[nms(bx[k], sc[k], agnostic_iou)][:max_candidates]
         out.append((bx[k], sc[k], cl[k]))
     return out

@@ -53,7 +53,7 @@ WEIGHTS, CONFIG, VOCAB, CHECKPOINT, TRAIN_INFO = (
 class TrainSettings:
     """Hyper-parameters (stored in ``train.json``)."""
 
-    epochs: int = 12
+    epochs: int = 6
     images_per_step: int = 16
     expressions_per_image: int = 4
     lr: float = 2e-3
@@ -65,6 +65,7 @@ class TrainSettings:
     n_anchors: int = 3
     grounding_weight: float = 1.0
     jitter_px: float = 2.0
+    decoy_rate: float = 0.3
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -91,7 +92,14 @@ class TrainStep(nn.Module):
         vis = self.net.visual(images)
         l_det = self.net.head.loss(vis.raw, boxes, classes, mask)
         jitter = torch.randn_like(boxes) * self.settings.jitter_px
-        s = self.net.ground(vis, self.net.text(tokens, lengths), img_index, boxes + jitter, classes)
+        # Decoys: some other objects are presented as bottles or bowls (what a confused
+        # candidate head would produce), so the scores learn to look at the pixels too;
+        # their targets stay 0.
+        other = mask & (classes > 1)
+        flip = other & (torch.rand_like(boxes[..., 0]) < self.settings.decoy_rate)
+        decoy = torch.where(flip, torch.randint_like(classes, 0, 2), classes)
+        f_t = self.net.text(tokens, lengths)
+        s = self.net.ground(vis, f_t, img_index, boxes + jitter, decoy)
         valid = mask[img_index].float()  # (E, N)
         l_tgt = (
             F.binary_cross_entropy_with_logits(s[..., 0], target.float(), reduction="none") * valid
