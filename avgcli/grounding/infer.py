@@ -90,15 +90,21 @@ def select(
     classes: list[str],
     wants_destination: bool,
     threshold: float = 0.5,
+    min_detection: float = 0.5,
 ) -> tuple[list[int], int | None]:
-    """Candidate indices (bottles above ``threshold``, best first) and the destination index."""
+    """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
+    destination index. Only detections scoring at least ``min_detection`` (objectness x class
+    probability) take part: the head's lower-scoring ones are kept for mAP, but on the
+    validation scenes they are mostly clutter taken for a bottle."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
-    is_bottle = (scores.classes == bottle).nonzero().flatten().tolist()
+    sure = scores.det_scores >= min_detection
+    is_bottle = ((scores.classes == bottle) & sure).nonzero().flatten().tolist()
     ranked = sorted(is_bottle, key=lambda i: -float(probs[i, 0]))
     cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
     dest = None
     if wants_destination:
-        bowls = (scores.classes == bowl).nonzero().flatten().tolist()
+        bowls = ((scores.classes == bowl) & sure).nonzero().flatten().tolist()
+        bowls = bowls or (scores.classes == bowl).nonzero().flatten().tolist()
         if bowls:
             dest = max(bowls, key=lambda i: float(probs[i, 1]))
     return cands, dest

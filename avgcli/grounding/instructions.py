@@ -22,7 +22,8 @@ be a bottle's centre, ``L`` a landmark's box with centre ``l``, ``d = b - l`` in
 A relational instruction is only emitted when it is unambiguous *with a margin*: exactly one
 bottle satisfies it with the cone narrowed by ``MARGIN`` degrees and the reach shortened by
 20 %, and no other bottle satisfies it with the cone widened by ``MARGIN`` and the reach
-lengthened by 20 %. A landmark is only named when its class occurs once in the scene.
+lengthened by 20 %. A landmark is only named when its class occurs once in the scene. Among a scene's unambiguous
+(relation, landmark) pairs, every relation word is drawn equally often.
 
 ``{dest}``: a bowl's colour (when no other bowl shares it) or its position word among the
 bowls sorted left to right (``left``/``right`` for two, ``left``/``middle``/``right`` for
@@ -200,8 +201,10 @@ def generate_for_scene(
         else:
             if not rels:
                 return out
-            # Oversample "on": the hardest relation to see when the bottle hides the landmark.
-            weights = np.array([2.0 if r[0] == "on" else 1.0 for r in rels])
+            # Every relation word equally often: "on" is available in most scenes, the
+            # directional ones (unambiguous with a margin) far less often.
+            kinds = [r[0] for r in rels]
+            weights = np.array([1.0 / kinds.count(k) for k in kinds])
             rel, lm, bottle = rels[int(rng.choice(len(rels), p=weights / weights.sum()))]
             lm_id = lm.id
             others = [c for c in m.content_names if c != bottle.contents]

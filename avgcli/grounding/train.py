@@ -65,7 +65,7 @@ class TrainSettings:
     n_anchors: int = 3
     grounding_weight: float = 1.0
     jitter_px: float = 2.0
-    decoy_rate: float = 0.3
+    decoy_rate: float = 0.5
     extra: dict[str, Any] = field(default_factory=dict)
 
 

@@ -114,8 +114,8 @@ def paper_scene_types() -> list[SceneType]:
     """Six scene types. Test scene counts give 144 instructions per existence/classification
     scene type (48 scenes x 3) and 18 per exploratory type (the paper's 288/288/36)."""
 
-    def counts(test: int) -> SplitCounts:
-        return SplitCounts(train=300, val=24, test=test)
+    def counts(test: int, train: int = 300) -> SplitCounts:
+        return SplitCounts(train=train, val=24, test=test)
 
     return [
         SceneType(
@@ -186,7 +186,7 @@ def paper_scene_types() -> list[SceneType]:
                 landmark_count=(2, 3),
                 bottle_on_landmark=True,
             ),
-            scenes=counts(18),
+            scenes=counts(18, train=600),  # relations need more examples (docs/grounding.md)
         ),
         SceneType(
             id=6,
@@ -202,7 +202,7 @@ def paper_scene_types() -> list[SceneType]:
                 clutter=(1, 2),
                 bottle_on_landmark=True,
             ),
-            scenes=counts(18),
+            scenes=counts(18, train=600),  # relations need more examples (docs/grounding.md)
         ),
     ]
 
@@ -249,7 +249,7 @@ def paper_manifest(name: str = "paper", seed: int = 0) -> Manifest:
         counts={
             "existence": SplitCounts(train=2400, val=192, test=288),
             "classification": SplitCounts(train=2400, val=192, test=288),
-            "exploratory": SplitCounts(train=2400, val=96, test=36),
+            "exploratory": SplitCounts(train=4800, val=96, test=36),
         },
         relations=["on", "left of", "right of", "in front of", "behind"],
         bowl_positions=["left", "middle", "right"],
