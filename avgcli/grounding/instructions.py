@@ -22,8 +22,8 @@ be a bottle's centre, ``L`` a landmark's box with centre ``l``, ``d = b - l`` in
 A relational instruction is only emitted when it is unambiguous *with a margin*: exactly one
 bottle satisfies it with the cone narrowed by ``MARGIN`` degrees and the reach shortened by
 20 %, and no other bottle satisfies it with the cone widened by ``MARGIN`` and the reach
-lengthened by 20 %. A landmark is only named when its class occurs once in the scene. Among a scene's unambiguous
-(relation, landmark) pairs, every relation word is drawn equally often.
+lengthened by 20 %. A landmark is only named when its class occurs once in the scene. Among a
+scene's unambiguous (relation, landmark) pairs, every relation word is drawn equally often.
 
 ``{dest}``: a bowl's colour (when no other bowl shares it) or its position word among the
 bowls sorted left to right (``left``/``right`` for two, ``left``/``middle``/``right`` for
