@@ -20,6 +20,7 @@ from avgcli.manifest.io import Dataset
 from tests.test_audio_data import CLASSES, _json, _one_error_line, burst_clip, make_dataset
 
 runner = CliRunner()
+SR_TEST = 16000
 
 
 @pytest.fixture(scope="module")
@@ -193,3 +194,18 @@ def test_ddp_two_cpu_processes(tiny: Dataset) -> None:
     assert Path(out["model_dir"]).name == "ddp"
     assert "ddp" in Dataset.open(tiny.root).manifest.models
     AudioClassifier.load(out["model_dir"])
+
+
+def test_ensemble_recipe_saves_and_loads(tiny: Dataset, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from avgcli.audio import recipes
+
+    small = dataclasses.replace(recipes.RECIPES["best"], name="duo", members=2, epochs=2)
+    monkeypatch.setitem(recipes.RECIPES, "duo", small)
+    out = _train(tiny.root, "--recipe", "duo", "--out", "duo")
+    clf = AudioClassifier.load(out["model_dir"])
+    assert type(clf.model).__name__ == "Ensemble" and len(clf.model.members) == 2
+    rng = np.random.default_rng(5)
+    probs = clf.predict_proba([burst_clip(rng, CLASSES["rice"])], SR_TEST)
+    assert probs.shape == (1, 3) and np.isclose(probs.sum(), 1)

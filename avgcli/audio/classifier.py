@@ -25,7 +25,7 @@ import torch
 
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
-from avgcli.audio.model import BiGRUClassifier, ModelConfig, pad_batch
+from avgcli.audio.model import BiGRUClassifier, Ensemble, ModelConfig, build_model, pad_batch
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 
@@ -38,7 +38,7 @@ CARD = "MODEL_CARD.md"
 
 @torch.no_grad()
 def unit_probabilities(
-    model: BiGRUClassifier,
+    model: BiGRUClassifier | Ensemble,
     units: list[np.ndarray],
     norm: Normaliser,
     device: torch.device | str = "cpu",
@@ -75,7 +75,7 @@ def clip_probabilities(
 
 @dataclass
 class AudioClassifier:
-    model: BiGRUClassifier
+    model: BiGRUClassifier | Ensemble
     spec: FeatureSpec
     norm: Normaliser
     classes: list[str]
@@ -130,7 +130,7 @@ class AudioClassifier:
         try:
             cfg = json.loads((folder / CONFIG).read_text())
             norm = Normaliser.from_json(json.loads((folder / NORMALISATION).read_text()))
-            model = BiGRUClassifier(ModelConfig.from_json(cfg["model"]))
+            model = build_model(ModelConfig.from_json(cfg["model"]))
             state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
             model.load_state_dict(state)
             spec = FeatureSpec.from_json(cfg["features"])

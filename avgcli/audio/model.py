@@ -13,7 +13,9 @@ Options used by the ``best`` recipe (all off in ``paper``):
 * ``frontend="cnn"``: two 1-D convolutions over time (kernel 5, GELU, batch norm) in front of
   the GRU — a local spectro-temporal detector for impact transients;
 * ``pooling="meanmax"``: masked mean and max of the GRU outputs over time instead of the last
-  states, so every frame votes, not only the ends.
+  states, so every frame votes, not only the ends;
+* ``members=N``: an ensemble of N such networks trained from different seeds; its output is
+  the log of their mean softmax (:class:`Ensemble`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class ModelConfig:
     frontend: Literal["none", "cnn"] = "none"
     frontend_channels: int = 64
     pooling: Literal["last", "meanmax"] = "last"
+    members: int = 1
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -122,6 +125,27 @@ class BiGRUClassifier(nn.Module):
             mx = seq.masked_fill(~mask[:, :, None], float("-inf")).amax(1)
             feat = torch.cat([mean, mx], dim=1)
         return self.head(self.drop(feat))
+
+
+class Ensemble(nn.Module):
+    """N classifiers; ``forward`` returns ``log(mean_i softmax_i)``, so a softmax of it is the
+    members' mean posterior."""
+
+    def __init__(self, members: list[BiGRUClassifier]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.cfg = members[0].cfg
+
+    def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        probs = torch.stack([torch.softmax(m(x, lengths), dim=1) for m in self.members])
+        return torch.log(probs.mean(0).clamp(min=1e-12))
+
+
+def build_model(cfg: ModelConfig) -> BiGRUClassifier | Ensemble:
+    """The network a config describes (an :class:`Ensemble` when ``members > 1``)."""
+    if cfg.members > 1:
+        return Ensemble([BiGRUClassifier(cfg) for _ in range(cfg.members)])
+    return BiGRUClassifier(cfg)
 
 
 def pad_batch(

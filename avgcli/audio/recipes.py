@@ -23,6 +23,9 @@ from avgcli.errors import unknown
 class Recipe:
     name: str
     deltas: bool = False
+    n_mfcc: int | None = None  # None: the manifest's MFCC settings
+    n_mels: int | None = None
+    gate: bool = True
     hidden: int = 64
     layers: int = 1
     dropout: float = 0.0
@@ -36,6 +39,7 @@ class Recipe:
     label_smoothing: float = 0.0
     augment: bool = False
     decision: Literal["vote", "fusion"] = "vote"
+    members: int = 1  # an ensemble of this many networks (different seeds)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -20,6 +20,7 @@ the training split, early stopping on the validation split's bottle accuracy -> 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -37,7 +38,7 @@ from avgcli.audio.cache import cached_features
 from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureSpec, Normaliser, quiet_warnings
-from avgcli.audio.model import BiGRUClassifier, ModelConfig, pad_batch
+from avgcli.audio.model import BiGRUClassifier, Ensemble, ModelConfig, pad_batch
 from avgcli.audio.recipes import Recipe, get_recipe
 from avgcli.audio.splits import assign_folds
 from avgcli.audio.table import AudioData, load_audio
@@ -69,7 +70,7 @@ class TrainAudioConfig:
 
 @dataclass
 class FitResult:
-    model: BiGRUClassifier
+    model: BiGRUClassifier | Ensemble
     best_epoch: int
     epochs_run: int
     best_val: float
@@ -133,7 +134,7 @@ def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _evaluate(
-    model: BiGRUClassifier,
+    model: BiGRUClassifier | Ensemble,
     units: Units,
     norm: Normaliser,
     data: AudioData,
@@ -278,13 +279,81 @@ def fit(
     return FitResult(model, best_epoch, epoch + 1, best_val, history)
 
 
+def fit_ensemble(
+    train: Units,
+    val: Units,
+    val_clips: np.ndarray,
+    data: AudioData,
+    norm: Normaliser,
+    recipe: Recipe,
+    seed: int,
+    device: torch.device,
+    info: dist_utils.DistInfo,
+    checkpoint: Path | None = None,
+    resume: bool = False,
+    progress: Progress | None = None,
+    label: str = "",
+) -> FitResult:
+    """``recipe.members`` networks from seeds derived from ``seed`` (member 0 uses ``seed``
+    itself, so a one-member recipe is exactly :func:`fit`), joined into an :class:`Ensemble`."""
+    if recipe.members <= 1:
+        return fit(
+            train,
+            val,
+            val_clips,
+            data,
+            norm,
+            recipe,
+            seed,
+            device,
+            info,
+            checkpoint,
+            resume,
+            progress,
+            label,
+        )
+    results = []
+    for i in range(recipe.members):
+        ck = None if checkpoint is None else checkpoint.with_name(f"checkpoint-{i}.pt")
+        results.append(
+            fit(
+                train,
+                val,
+                val_clips,
+                data,
+                norm,
+                recipe,
+                seed if i == 0 else stable_seed(seed, "member", i),
+                device,
+                info,
+                ck,
+                resume,
+                progress,
+                f"{label}member {i + 1}/{recipe.members} ",
+            )
+        )
+    model = Ensemble([r.model for r in results])
+    model.cfg = dataclasses.replace(results[0].model.cfg, members=recipe.members)
+    acc, _, _ = _evaluate(model, val, norm, data, val_clips, recipe.decision, device)
+    history = [h | {"member": i} for i, r in enumerate(results) for h in r.history]
+    return FitResult(
+        model, max(r.best_epoch for r in results), sum(r.epochs_run for r in results), acc, history
+    )
+
+
 # -- the command ---------------------------------------------------------------------------
 def _spec(ds: Dataset, recipe: Recipe, window: float | None) -> FeatureSpec:
     a = ds.manifest.audio
+    mfcc = a.mfcc
+    if recipe.n_mfcc is not None or recipe.n_mels is not None:
+        mfcc = mfcc.model_copy(
+            update={"n_mfcc": recipe.n_mfcc or mfcc.n_mfcc, "n_mels": recipe.n_mels or mfcc.n_mels}
+        )
+    gate = a.noise_gate if recipe.gate else a.noise_gate.model_copy(update={"enabled": False})
     return FeatureSpec(
         sample_rate=a.sample_rate,
-        mfcc=a.mfcc,
-        gate=a.noise_gate,
+        mfcc=mfcc,
+        gate=gate,
         deltas=recipe.deltas,
         window_s=window,
     )
@@ -347,7 +416,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         train_u = _select(units, owner, data, idx["train"])
         val_u = _select(units, owner, data, val_clips)
         norm = Normaliser.fit(train_u.feats)
-        res = fit(
+        res = fit_ensemble(
             train_u,
             val_u,
             val_clips,
@@ -445,7 +514,7 @@ def _cross_validate(
         ck = folder / "folds" / f"{f}" / CHECKPOINT if info.is_main else None
         if ck is not None:
             ck.parent.mkdir(parents=True, exist_ok=True)
-        res = fit(
+        res = fit_ensemble(
             tr,
             va,
             val,
