@@ -13,6 +13,11 @@ with batched matrix products; o_{n,p} is the offset of position p from candidate
 half image widths, distance, inside the box), which adds a learned locality/direction prior
 and makes "left of" / "behind" readable from u_loc. r_loc_n is the candidate's visual pyramid
 feature and fused feature at its box centre, its box geometry and its class. D is an MLP.
+
+With ``text_dim`` > 0 (the default for new models) the sentence feature f_t also enters the
+query (``W_t r_loc + b_t + W_q f_t``) and D (``D(u_loc, r_loc, W_d f_t)``): in the paper D sees
+the language only through f_m; given it directly, "right of the box" vs "left of the book"
+is decided where the offsets are.
 """
 
 from __future__ import annotations
@@ -64,8 +69,11 @@ def offsets(boxes: torch.Tensor, h: int, w: int, size: tuple[int, int]) -> torch
 class RegionAttention(nn.Module):
     """Scores every candidate region for one expression: (E, N, 2) logits."""
 
-    def __init__(self, dim: int, vis_channels: int, n_classes: int, heads: int = 4) -> None:
+    def __init__(
+        self, dim: int, vis_channels: int, n_classes: int, heads: int = 4, text_dim: int = 0
+    ) -> None:
         super().__init__()
+        self.text_dim = text_dim
         self.n_classes = n_classes
         self.heads = heads
         self.r_loc = nn.Sequential(
@@ -75,8 +83,13 @@ class RegionAttention(nn.Module):
         self.W_t = nn.Linear(dim, dim)
         self.W_o = nn.Linear(OFFSET_DIM, heads, bias=False)
         self.phi = nn.Parameter(torch.randn(heads, dim) / dim**0.5)
+        if text_dim:  # the sentence also steers the query and the scorer (see module doc)
+            self.W_q = nn.Linear(text_dim, dim, bias=False)
+            self.W_d = nn.Sequential(nn.Linear(text_dim, dim), nn.LeakyReLU(0.1))
         self.D = nn.Sequential(
-            nn.Linear(heads * (dim + OFFSET_DIM) + dim, dim), nn.LeakyReLU(0.1), nn.Linear(dim, 2)
+            nn.Linear(heads * (dim + OFFSET_DIM) + dim * (2 if text_dim else 1), dim),
+            nn.LeakyReLU(0.1),
+            nn.Linear(dim, 2),
         )
 
     def forward(
@@ -87,6 +100,7 @@ class RegionAttention(nn.Module):
         boxes: torch.Tensor,
         classes: torch.Tensor,
         size: tuple[int, int],
+        f_t: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Score candidates.
 
@@ -96,6 +110,7 @@ class RegionAttention(nn.Module):
             img_index: (E,) image of each expression.
             boxes: candidate boxes (B, N, 4) pixels; classes: (B, N) long.
             size: image (W, H) in pixels.
+            f_t: the sentence feature (E, 3V), used when built with ``text_dim``.
 
         Returns:
             ``(s_loc (E, N, 2) logits [target, destination], beta (E, N, heads, P))``.
@@ -112,6 +127,9 @@ class RegionAttention(nn.Module):
         o = offsets(boxes, h, w, size)[img_index]  # o_{n,p} (E, N, P, 4)
         k = self.W_v(ctx)  # W_v f_m + b_v   (E, P, D)
         q = self.W_t(r)  # W_t r_loc + b_t (E, N, D)
+        if self.text_dim:
+            assert f_t is not None
+            q = q + self.W_q(f_t)[:, None]
         qh = q[:, :, None, :] * self.phi[None, None]  # (E, N, heads, D)
         t = torch.einsum("enhd,epd->enph", qh, k) + self.W_o(o)  # (E, N, P, heads)
         beta = t.softmax(2)
@@ -119,5 +137,8 @@ class RegionAttention(nn.Module):
             [torch.einsum("enph,epc->enhc", beta, ctx), torch.einsum("enph,enpc->enhc", beta, o)],
             -1,
         )
-        s = self.D(torch.cat([u.flatten(2), r], -1))  # s_loc = D(u_loc, r_loc)
+        parts = [u.flatten(2), r]
+        if self.text_dim:
+            parts.append(self.W_d(f_t)[:, None].expand(-1, r.shape[1], -1))
+        s = self.D(torch.cat(parts, -1))  # s_loc = D(u_loc, r_loc[, f_t])
         return s, beta.permute(0, 1, 3, 2)

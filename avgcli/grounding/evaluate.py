@@ -100,7 +100,7 @@ def evaluate_split(
     dets: list[SceneScores] = []
     ok = np.zeros(len(instr.texts), bool)
     picked: dict[int, tuple[list[int], int | None]] = {}
-    wants = [parse_instruction(t, ds.manifest).destination is not None for t in instr.texts]
+    parsed = [parse_instruction(t, ds.manifest) for t in instr.texts]
     S = len(scenes.scene_ids)
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
@@ -109,7 +109,10 @@ def evaluate_split(
         for s, sc in zip(idx, out, strict=True):
             dets.append(sc)
             for j, i in enumerate(per_scene[s]):
-                cands, dest = select(sc, sc.probs[j], classes, wants[i])
+                p = parsed[i]
+                cands, dest = select(
+                    sc, sc.probs[j], classes, p.destination is not None, p.relation is not None
+                )
                 picked[i] = (cands, dest)
                 ok[i] = instruction_correct(
                     sc,

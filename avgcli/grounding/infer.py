@@ -5,7 +5,8 @@
     out.candidates[0].position   # robot frame, metres
 
 Candidates are the detected bottles whose target score is above ``threshold`` (0.5), best
-first (if none passes, the single best bottle); the destination is the detected bowl with the
+first (if none passes, the single best bottle; for a relational reference, which the lexical
+parse recognises, only the best one); the destination is the detected bowl with the
 highest destination score when the sentence names a bowl, else ``None``.
 """
 
@@ -89,18 +90,23 @@ def select(
     probs: torch.Tensor,
     classes: list[str],
     wants_destination: bool,
+    single: bool = False,
     threshold: float = 0.5,
     min_detection: float = 0.5,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
     probability) take part: the head's lower-scoring ones are kept for mAP, but on the
-    validation scenes they are mostly clutter taken for a bottle."""
+    validation scenes they are mostly clutter taken for a bottle. ``single``: the sentence
+    refers to one bottle by a relation ("the bottle on the banana"), so only the best one is
+    returned."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
     sure = scores.det_scores >= min_detection
     is_bottle = ((scores.classes == bottle) & sure).nonzero().flatten().tolist()
     ranked = sorted(is_bottle, key=lambda i: -float(probs[i, 0]))
     cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
+    if single:
+        cands = cands[:1]
     dest = None
     if wants_destination:
         bowls = ((scores.classes == bowl) & sure).nonzero().flatten().tolist()
@@ -180,7 +186,13 @@ class Grounder:
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
         scores = score_scenes(self.net, self.vocab, img, [[text]])[0]
         probs = scores.probs[0]
-        cands, dest = select(scores, probs, self.net.cfg.classes, parsed.destination is not None)
+        cands, dest = select(
+            scores,
+            probs,
+            self.net.cfg.classes,
+            wants_destination=parsed.destination is not None,
+            single=parsed.relation is not None,
+        )
         return Grounding(
             parsed=parsed,
             candidates=[self._object(scores, i, float(probs[i, 0]), depth) for i in cands],

@@ -35,6 +35,7 @@ class GroundingConfig:
         image_size: input side in pixels (a multiple of 32).
         width, blocks, neck_depth: Darknet-53/FPN multipliers (see :mod:`darknet`).
         hidden: Bi-GRU hidden size per direction; dim: fusion width D; heads: attention maps.
+        attention_text: the sentence also enters the region attention's query and scorer.
     """
 
     vocab_size: int
@@ -47,13 +48,14 @@ class GroundingConfig:
     hidden: int = 64
     dim: int = 64
     heads: int = 4
+    attention_text: bool = True
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> GroundingConfig:
-        return cls(**d)
+        return cls(**{"attention_text": False, **d})  # folders from before the field
 
 
 @dataclass
@@ -74,7 +76,8 @@ class GroundingNet(nn.Module):
         c1, c2, c3 = self.pyramid.out_channels
         self.fusion = PyramidFusion(self.language.out_dim, [c1, c2, c3], cfg.dim)
         self.head = CandidateHead(c3, cfg.anchors, len(cfg.classes), stride=8)
-        self.attention = RegionAttention(cfg.dim, c3, len(cfg.classes), cfg.heads)
+        text_dim = self.language.out_dim if cfg.attention_text else 0
+        self.attention = RegionAttention(cfg.dim, c3, len(cfg.classes), cfg.heads, text_dim)
         self.to(memory_format=torch.channels_last)  # ~1.4x faster convolutions on CPU
 
     @property
@@ -101,7 +104,7 @@ class GroundingNet(nn.Module):
         """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
         with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,)."""
         f_m = self.fusion([v[img_index] for v in vis.f_v], f_t)
-        s, _ = self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size)
+        s, _ = self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size, f_t)
         return s
 
 
