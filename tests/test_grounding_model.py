@@ -116,3 +116,27 @@ def test_kmeans_anchors_and_ap() -> None:
     assert np.allclose(a, [[10, 10], [50, 40]])
     assert average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == 1.0
     assert average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == 0.25
+
+
+def test_select_and_tra_rule() -> None:
+    from avgcli.grounding.evaluate import instruction_correct
+    from avgcli.grounding.infer import SceneScores, select
+
+    boxes = torch.tensor(
+        [[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10], [0, 30, 30, 60.0], [60, 0, 70, 10]]
+    )
+    sc = SceneScores(
+        boxes=boxes,
+        det_scores=torch.tensor([0.9, 0.9, 0.9, 0.9, 0.3]),
+        classes=torch.tensor([0, 0, 0, 1, 0]),
+        probs=[],
+    )
+    probs = torch.tensor([[0.9, 0.0], [0.8, 0.0], [0.1, 0.0], [0.0, 0.9], [0.99, 0.0]])
+    cands, dest = select(sc, probs, CLASSES, wants_destination=True)
+    assert cands == [0, 1] and dest == 3  # the 0.3 detection does not take part
+    assert select(sc, probs, CLASSES, False, single=True) == ([0], None)
+    target = torch.tensor([True, True, False, False])
+    gt = boxes[:4]
+    assert instruction_correct(sc, cands, dest, gt, target, 3)
+    assert not instruction_correct(sc, [0], dest, gt, target, 3)  # a bottle missing
+    assert not instruction_correct(sc, cands, None, gt, target, 3)  # destination missing
