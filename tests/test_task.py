@@ -143,10 +143,13 @@ class OracleGrounder:
     def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Grounding:
         p = parse_instruction(text, M)
         g = [G("bottle", b.box, b.centre, b.position) for b in self.layout.bottles]
+        bowls = sorted(self.layout.bowls, key=lambda b: b.centre[0])
+        words = ["left", "right"] if len(bowls) == 2 else ["left", "middle", "right"]
+        by_pos = dict(zip(words, bowls, strict=False))
         dest = [
             G("bowl", b.box, b.centre, b.position)
-            for b in self.layout.bowls
-            if b.colour == p.destination
+            for b in bowls
+            if p.destination in (b.colour, next((w for w, o in by_pos.items() if o is b), None))
         ]
         if p.type == "exploratory":
             g = g[:1]
