@@ -154,8 +154,18 @@ class SoundPreset:
 
 
 PRESETS: dict[str, SoundPreset] = {
-    # A realistic lab: motors, gears and fans, varying takes (the default).
-    "lab": SoundPreset(name="lab"),
+    # A realistic lab: motors, gears and fans, varying takes (the default). Calibrated so
+    # that the paper's method lands near the paper's Table I (docs/sim.md, "Calibration"):
+    # loud ego-noise (mean SNR -2 dB) and a third of the default per-bottle jitter.
+    "lab": SoundPreset(
+        name="lab",
+        snr_db=-2.0,
+        grain_count_jitter=0.1,
+        hardness_jitter=0.06,
+        detune_jitter=0.06,
+        decay_jitter=0.13,
+        grip_damping_jitter=0.13,
+    ),
     # The same lab on a quiet day / a better microphone placement.
     "quiet_lab": SoundPreset(name="quiet_lab", snr_db=20.0, snr_jitter_db=4.0),
     # No ego-noise, little variation: an upper bound for the classifier.
