@@ -75,7 +75,7 @@ def test_deterministic_for_a_seed_and_resume_continues(tiny: Dataset) -> None:
     wc = _weights(c["model_dir"])
     assert all(torch.equal(wa[k], wc[k]) for k in wa)
     hist = json.loads((Path(c["model_dir"]) / "metrics.json").read_text())["history"]
-    assert [h["epoch"] for h in hist] == [0, 1, 2, 3]
+    assert [h["epoch"] for h in hist if h.get("member", 0) == 0] == [0, 1, 2, 3]
 
 
 def test_folds_and_windows(tiny: Dataset) -> None:

@@ -6,8 +6,10 @@ majority vote of its four action clips. What the paper leaves open (hidden size,
 epochs) takes common defaults: one layer of 64 units, Adam 1e-3, batches of 32, early
 stopping on the validation split.
 
-``best`` keeps the data and the splits and changes the method: MFCC + deltas, a small CNN
-front end, mean+max pooling over time, dropout and weight decay, noise/gain augmentation,
+``best`` keeps the data and the splits and changes the method: MFCC + deltas over *all*
+frames (no gate: under loud ego-noise the gate throws away the quiet grain sounds that tell
+cicada slough and empty apart), a small CNN front end, mean+max pooling over time, dropout
+and weight decay, crop/gain/noise augmentation, an ensemble of three seeds (mean posterior),
 and posterior fusion (sum of log-probabilities) of the four clips.
 """
 
@@ -59,7 +61,9 @@ RECIPES: dict[str, Recipe] = {
         patience=10,
         label_smoothing=0.05,
         augment=True,
+        gate=False,
         decision="fusion",
+        members=3,
     ),
 }
 
