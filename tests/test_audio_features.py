@@ -106,8 +106,10 @@ def test_splits_grouped_stratified_deterministic() -> None:
         where.setdefault(g, set()).add(s)
     assert all(len(v) == 1 for v in where.values())  # never one take in two splits
     for c in range(4):
-        counts = [sum(1 for (o, _), v in where.items() if o == f"c{c}" and s in v)
-                  for s in ("train", "val", "test")]
+        counts = [
+            sum(1 for (o, _), v in where.items() if o == f"c{c}" and s in v)
+            for s in ("train", "val", "test")
+        ]
         assert counts == [12, 4, 4]
 
 
