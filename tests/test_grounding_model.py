@@ -82,11 +82,11 @@ def test_head_loss_decreases_on_one_box() -> None:
     first = None
     for _ in range(60):
         loss = head.loss(head(feat), gt, cls, mask)
-        first = first if first is not None else float(loss)
+        first = first if first is not None else float(loss.detach())
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < first / 4
+    assert loss.item() < first / 4
     boxes, _, classes = detect(head, head(feat))[0]
     assert int(classes[0]) == 1 and float(box_iou(boxes[:1], gt[0])[0, 0]) > 0.5
 
