@@ -12,7 +12,7 @@ QUICK  ?=
 export OMP_NUM_THREADS ?= 1
 export PIP_DISABLE_PIP_VERSION_CHECK = 1
 
-.PHONY: demo test test-all venv schema bench clean-demo
+.PHONY: demo test test-fast venv schema bench clean-demo
 
 # torch first, pinned: an unpinned torch would pull a multi-GB CUDA build.
 $(STAMP): pyproject.toml
@@ -24,13 +24,15 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# CI runs everything, the slow end-to-end tests included (a few minutes on 2 cores).
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -m "not slow"
-
-test-all: $(STAMP)
-	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# While developing: skip the tests marked slow.
+test-fast: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m "not slow"
 
 schema: $(STAMP)
 	$(BIN)/python -m avgcli.manifest.export

@@ -19,7 +19,6 @@ from avgcli.cli.common import (
     print_json,
     progress_bar,
 )
-from avgcli.pipeline.eval_audio import EvalAudioConfig, run_eval_audio
 
 
 def command(
@@ -28,10 +27,10 @@ def command(
         bool, typer.Option("--audio-only", help="Only Table I (the sound classifier).")
     ] = False,
     grounding_only: Annotated[
-        bool, typer.Option("--grounding-only", help="Only Table III (visual grounding).")
+        bool, typer.Option("--grounding-only", help="Only the grounding metrics (TRA, mAP).")
     ] = False,
     scene: Annotated[
-        int | None, typer.Option("--scene", help="Grounding: only this scene type.")
+        int | None, typer.Option("--scene", help="Table III for this scene type only.")
     ] = None,
     model: Annotated[
         str | None,
@@ -52,37 +51,45 @@ def command(
         str | None,
         typer.Option("--method", help="Bottle decision: vote or fusion (default: the model's)."),
     ] = None,
+    grounding_model: Annotated[
+        Path | None,
+        typer.Option("--grounding-model", help="Grounding model folder (default: active)."),
+    ] = None,
+    limit: Annotated[
+        int | None,
+        typer.Option("--limit", help="Table III: at most this many instructions per scene type."),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
 
+    Without flags: Table I, the grounding metrics (TRA per scene type, held-out phrasings,
+    mAP@0.5) and Table III (TRA, ARA, OTSR per scene type, via the replay driver), one report.
     --audio-only: Table I (rows: contents and Average; columns: all actions, Pitch, Yaw, Roll,
-    Shake), report.md / report.json, a confusion matrix and a per-action chart.
+    Shake), with a confusion matrix and a per-action chart. --grounding-only: the grounding
+    metrics with example images. --scene N: Table III for scene type N only.
     """
     with handle_errors():
         pin_threads()
-        if audio_only and grounding_only:
-            fail("--audio-only and --grounding-only exclude each other; pick one", 2)
-        if not audio_only:
-            what = "--grounding-only" if grounding_only else "the full evaluation (Table I + III)"
-            fail(
-                f"{what} is not built yet in this version of avg; use --audio-only for Table I",
-                3,
-            )
-        if scene is not None:
-            fail("--scene goes with the grounding evaluation, not with --audio-only", 2)
+        from avgcli.pipeline.eval_offline import EvalOfflineConfig, run_eval_offline
+
         if split not in ("train", "val", "test"):
             fail(f"--split {split!r}: use train, val or test", 2)
-        cfg = EvalAudioConfig(
+        cfg = EvalOfflineConfig(
             dataset=dataset,
+            audio_only=audio_only,
+            grounding_only=grounding_only,
+            scene=scene,
             model=model,
+            grounding_model=grounding_model,
             report=report,
             compare=compare,
             split=split,
             method=method,
+            limit=limit,
         )
         with progress_bar("eval-offline", enabled=not json_ and sys.stderr.isatty()) as update:
-            result = run_eval_audio(cfg, progress=update)
+            result = run_eval_offline(cfg, progress=update)
         md = result.pop("markdown")
         if json_:
             print_json(result)

@@ -19,7 +19,6 @@ from avgcli.cli.common import (
     print_json,
     progress_bar,
 )
-from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
 
 
 def command(
@@ -54,6 +53,8 @@ def command(
     """
     with handle_errors():
         pin_threads()
+        from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
+
         cfg = TrainAudioConfig(
             dataset=dataset,
             recipe=recipe,

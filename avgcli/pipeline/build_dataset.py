@@ -60,14 +60,11 @@ def run_build_dataset(
     tables: dict[str, dict[str, Any]] = {}
     if n_audio:
         entry = build_audio_table(ds, progress)
-        tables["audio"] = {"path": str(ds.path(entry.path)), "rows": entry.rows}
+        tables["audio"] = {"path": str(ds.root / entry.path), "rows": entry.rows}
     if n_scene:
-        try:
-            from avgcli.grounding.tables import build_scene_tables  # type: ignore[import-not-found]
-        except ImportError:
-            note("scene tables skipped: the grounding step is not built in this version")
-        else:
-            for name, info in build_scene_tables(ds, progress).items():
-                tables[name] = info
+        from avgcli.grounding.tables import build_scene_tables
+
+        for name, info in build_scene_tables(ds, progress).items():
+            tables[name] = {"path": str(ds.root / info["path"]), "rows": info["rows"]}
     ds.save()
     return {"dataset": str(ds.root), "tables": tables}

@@ -76,14 +76,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
     if want_table3:
+        from avgcli.pipeline.eval_audio import resolve_model
         from avgcli.pipeline.eval_system import Table3Config, run_table3, table3_markdown
 
-        audio_dir = None
-        if cfg.model is not None:
-            p = Path(cfg.model)
-            audio_dir = p if (p / "config.json").is_file() else None
-            if audio_dir is None and cfg.model in ds.manifest.models:
-                audio_dir = ds.path(ds.manifest.models[cfg.model].path)
+        audio_dir = resolve_model(ds, cfg.model)[1] if cfg.model is not None else None
         rows = run_table3(
             Table3Config(
                 dataset=cfg.dataset,

@@ -1,0 +1,118 @@
+"""The whole CLI chain on a tiny simulated data set: every step reads what the last one wrote.
+
+record → build-dataset → train-audio → train-grounding → eval-offline (Table I + III) →
+run-task (three policies, a trace). Sizes are tiny, so the numbers mean nothing; the test
+checks that the steps fit together and that the JSON keys the issues promise are there.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from avgcli.cli.main import app
+from avgcli.task.trace import read_trace
+
+runner = CliRunner()
+
+
+def avg(*args: str) -> dict[str, Any]:
+    result = runner.invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    return json.loads(out[out.index("{") :])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from avgcli.pipeline.init import run_init
+
+    from .conftest import PAPER
+
+    root = tmp_path_factory.mktemp("e2e") / "ds"
+    run_init(root, PAPER, seed=3)
+    avg("record", "-d", str(root), "--all", "--takes", "5")
+    for scene in ("1", "3", "5"):
+        avg("record", "-d", str(root), "--scene", scene, "--count", "12")
+    tables = avg("build-dataset", "-d", str(root))["tables"]
+    assert {"audio", "scenes", "instructions"} <= set(tables)
+    avg("train-audio", "-d", str(root), "--epochs", "2")
+    avg("train-grounding", "-d", str(root), "--epochs", "1")
+    return root
+
+
+@pytest.mark.slow
+def test_eval_offline_prints_table1_and_table3(trained: Path) -> None:
+    out = avg("eval-offline", "-d", str(trained))
+    assert "table1" in out and "table3" in out and "grounding" in out
+    rows = {r["scene"]: r for r in out["table3"]}
+    assert {1, 3} <= set(rows) <= {1, 3, 5}  # scene 5 may get no test scene at this size
+    for r in rows.values():
+        assert {"scene", "type", "tra", "ara", "otsr", "n"} <= set(r) and r["n"] > 0
+    assert (Path(out["report_dir"]) / "report.md").is_file()
+    only3 = avg("eval-offline", "-d", str(trained), "--scene", "3")
+    assert [r["scene"] for r in only3["table3"]] == [3]
+
+
+@pytest.mark.slow
+def test_run_task_episodes_json_and_trace(trained: Path) -> None:
+    out = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "2")
+    assert set(out) == {"episodes", "policy", "otsr", "actions_per_task", "trace"}
+    assert out["episodes"] == 2 and 0.0 <= out["otsr"] <= 1.0
+    steps = read_trace(Path(out["trace"]) / "trace.jsonl")
+    assert steps[0]["step"] == "start" and steps[-1]["step"] == "end"
+    cmp = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "1", "--compare")
+    assert [r["policy"] for r in cmp["compare"]] == ["audio-visual", "no-audio", "active"]
+    assert cmp["compare"][1]["actions_per_task"] == 0.0
+
+
+@pytest.mark.slow
+def test_run_task_fault_exits_nonzero_with_complete_trace(
+    trained: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A fault in the third motion command: exit 1, bottle back, trace complete to the end."""
+    from avgcli.drivers.sim import SimDriver
+    from avgcli.grounding import infer
+
+    from .test_task import OracleGrounder
+
+    seen: dict[str, Any] = {}
+    capture = SimDriver.capture
+
+    def spying_capture(self: SimDriver) -> Any:
+        frame = capture(self)
+        seen["layout"], seen["driver"] = frame.layout, self
+        return frame
+
+    class Oracle:
+        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
+            return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
+
+    monkeypatch.setattr(SimDriver, "capture", spying_capture)
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
+    trace = tmp_path / "trace"
+    result = runner.invoke(
+        app,
+        [
+            "run-task",
+            "Find the bottle with the pill, put it in the red bowl.",
+            "-d",
+            str(trained),
+            "--scene",
+            "1",
+            "--driver-opt",
+            "fail_after=3",
+            "--trace",
+            str(trace),
+        ],
+    )
+    assert result.exit_code == 1, result.output
+    assert "injected fault" in result.output and "made safe" in result.output
+    steps = [s["step"] for s in read_trace(trace / "trace.jsonl")]
+    assert steps[0] == "start" and steps[-1] == "end"
+    assert steps.count("pick") == 1 and "safe_put_back" in steps and "error" in steps
+    assert not seen["driver"].holding
