@@ -44,11 +44,15 @@ bench: $(STAMP)
 ifeq ($(QUICK),1)
 TAKES    := --takes 6
 SCENES   := --count 40
-GEPOCHS  := --epochs 3
+AEPOCHS  := --epochs 15
+BEST     := --members 1 --epochs 15
+GEPOCHS  := --epochs 2
 EPISODES := 10
 else
 TAKES    :=
 SCENES   :=
+AEPOCHS  :=
+BEST     := --members 1
 GEPOCHS  :=
 EPISODES := 50
 endif
@@ -58,9 +62,10 @@ demo: $(STAMP)
 	$(AVG) record -d $(DEMO) --all $(TAKES)
 	for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done
 	$(AVG) build-dataset -d $(DEMO)
-	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper
-	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best
+	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS)
+	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST)
 	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
+	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(DEMO)/reports/demo
 	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo
 	$(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
 	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo

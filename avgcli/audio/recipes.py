@@ -68,8 +68,17 @@ RECIPES: dict[str, Recipe] = {
 }
 
 
-def get_recipe(name: str, epochs: int | None = None) -> Recipe:
+def get_recipe(name: str, epochs: int | None = None, members: int | None = None) -> Recipe:
+    """The named recipe, with ``epochs`` and ensemble ``members`` overridden when given."""
     if name not in RECIPES:
         raise unknown("recipe", name, list(RECIPES), "--recipe")
     r = RECIPES[name]
-    return replace(r, epochs=epochs) if epochs is not None else r
+    if epochs is not None:
+        r = replace(r, epochs=epochs)
+    if members is not None:
+        if members < 1:
+            from avgcli.errors import UsageError
+
+            raise UsageError(f"--members {members} must be at least 1")
+        r = replace(r, members=members)
+    return r

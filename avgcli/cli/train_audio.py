@@ -45,6 +45,10 @@ def command(
         str | None,
         typer.Option("--out", help="Model folder name under models/ (default audio-RECIPE-SEED)."),
     ] = None,
+    members: Annotated[
+        int | None,
+        typer.Option("--members", help="Ensemble size (default: the recipe's; best uses 3)."),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Train on tables/audio.parquet; writes models/audio-RECIPE-SEED and makes it active.
@@ -65,6 +69,7 @@ def command(
             window=window,
             resume=resume,
             out=out,
+            members=members,
         )
         import os
 

@@ -123,5 +123,5 @@ def _grounding_markdown(g: dict[str, Any]) -> str:
 
 
 def _check_keys(out: dict[str, Any]) -> None:
-    if not any(k in out for k in ("table1", "comparison", "grounding", "table3")):
+    if not any(k in out for k in ("table1", "compare", "grounding", "table3")):
         raise UsageError("nothing to evaluate; see `avg eval-offline --help`")

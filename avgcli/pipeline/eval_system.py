@@ -165,6 +165,11 @@ TABLE3_PAPER = {
 }
 
 
+def _pct(x: float) -> str:
+    """A fraction as a percentage; '-' where nothing was measured (no audio decision made)."""
+    return "-" if x != x else f"{x:.1%}"
+
+
 def table3_markdown(rows: list[dict[str, Any]]) -> str:
     """Table III as the paper lays it out, with the paper's numbers beside ours."""
     lines = [
@@ -175,7 +180,7 @@ def table3_markdown(rows: list[dict[str, Any]]) -> str:
         p = TABLE3_PAPER.get(r["scene"])
         paper = "/".join(f"{v:.1%}" for v in p) if p else "-"
         lines.append(
-            f"| scene{r['scene']} | {r['type'].capitalize()} | {r['tra']:.1%} | {r['ara']:.1%} "
-            f"| {r['otsr']:.1%} | {r['n']} | {paper} |"
+            f"| scene{r['scene']} | {r['type'].capitalize()} | {_pct(r['tra'])} | "
+            f"{_pct(r['ara'])} | {_pct(r['otsr'])} | {r['n']} | {paper} |"
         )
     return "\n".join(lines)

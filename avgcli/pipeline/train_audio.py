@@ -64,6 +64,7 @@ class TrainAudioConfig:
     window: float | None = None
     resume: bool = False
     out: str | None = None  # model folder name under models/
+    members: int | None = None  # ensemble size (default: the recipe's)
     cache: bool = True
     activate: bool = True
 
@@ -382,7 +383,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
     """Train (and cross-validate) an audio model; returns the ``--json`` object."""
     t0 = time.perf_counter()
     quiet_warnings()
-    recipe = get_recipe(cfg.recipe, cfg.epochs)
+    recipe = get_recipe(cfg.recipe, cfg.epochs, cfg.members)
     if cfg.epochs is not None and cfg.epochs < 1:
         raise UsageError(f"--epochs {cfg.epochs} must be at least 1")
     if cfg.folds is not None and cfg.folds < 2:
