@@ -46,7 +46,7 @@ TAKES    := --takes 6
 SCENES   := --count 40
 AEPOCHS  := --epochs 15
 BEST     := --members 1 --epochs 15
-GEPOCHS  := --epochs 2
+GEPOCHS  := --epochs 10
 EPISODES := 10
 else
 TAKES    :=
