@@ -43,8 +43,12 @@ def test_paper_protocol_numbers() -> None:
     mf = m.audio.mfcc
     assert (mf.window, mf.window_s, mf.hop_s, mf.n_mfcc) == ("hamming", 0.030, 0.015, 21)
     assert [s.instruction_type for s in m.scene_types] == [
-        "existence", "existence", "classification", "classification",
-        "exploratory", "exploratory",
+        "existence",
+        "existence",
+        "classification",
+        "classification",
+        "exploratory",
+        "exploratory",
     ]
     assert m.instructions is not None
     tests = {t: c.test for t, c in m.instructions.counts.items()}
@@ -84,8 +88,11 @@ def test_reversed_fill_range_is_rejected() -> None:
 
 def test_escaping_recording_path_is_rejected() -> None:
     rec = {
-        "id": "audio/x/y/0000", "kind": "audio", "path": "../../etc/passwd",
-        "sidecar": "raw/a.json", "driver": "sim",
+        "id": "audio/x/y/0000",
+        "kind": "audio",
+        "path": "../../etc/passwd",
+        "sidecar": "raw/a.json",
+        "driver": "sim",
     }
     msg = _bad(lambda d: d["recordings"].append(rec))
     assert "recordings[0].path" in msg and "may not leave" in msg
@@ -148,3 +155,12 @@ def test_cli_doc_matches_commands() -> None:
     from avgcli.manifest.export import CLI_DOC_PATH
 
     assert CLI_DOC_PATH.read_text() == cli_doc_text(), "run `make schema` to regenerate docs/cli.md"
+
+
+def test_template_ids_are_unique() -> None:
+    msg = _bad(
+        lambda d: d["instructions"]["templates"].append(dict(d["instructions"]["templates"][0]))
+    )
+    assert "duplicate id 'e0'" in msg
+    ids = [t.id for t in paper_manifest().instructions.templates]  # type: ignore[union-attr]
+    assert len(ids) == len(set(ids)) == 21

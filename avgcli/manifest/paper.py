@@ -93,6 +93,7 @@ _TEMPLATES: dict[str, list[str]] = {
     ],
 }
 _HELDOUT = 2  # the last two phrasings of each type
+_PREFIX = {"existence": "e", "classification": "c", "exploratory": "x"}
 
 
 def paper_templates() -> list[InstructionTemplate]:
@@ -101,7 +102,7 @@ def paper_templates() -> list[InstructionTemplate]:
         for i, text in enumerate(texts):
             out.append(
                 InstructionTemplate(
-                    id=f"{itype[0]}{i}",
+                    id=f"{_PREFIX[itype]}{i}",
                     type=itype,  # type: ignore[arg-type]
                     text=text,
                     heldout=i >= len(texts) - _HELDOUT,

@@ -432,6 +432,11 @@ class Manifest(_Model):
         st = [s.id for s in self.scene_types]
         if len(set(st)) != len(st):
             raise ValueError("scene_types: duplicate id")
+        if self.instructions is not None:
+            tids = [t.id for t in self.instructions.templates]
+            dup_t = sorted({t for t in tids if tids.count(t) > 1})
+            if dup_t:
+                raise ValueError(f"instructions.templates: duplicate id {dup_t[0]!r}")
         rec = [r.id for r in self.recordings]
         if len(set(rec)) != len(rec):
             raise ValueError("recordings: duplicate id")
