@@ -46,6 +46,14 @@ DriverOptsOpt = Annotated[
     typer.Option("--driver-opt", help="Driver option key=value (repeatable)."),
 ]
 DeviceOpt = Annotated[str, typer.Option("--device", help="Torch device: cpu or cuda.")]
+ResumeOpt = Annotated[
+    bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
+]
+
+
+def is_main_rank() -> bool:
+    """True in a plain run and on rank 0 under torchrun: the process that prints and writes."""
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def set_debug(value: bool) -> None:

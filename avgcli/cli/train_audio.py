@@ -12,9 +12,11 @@ from avgcli.cli.common import (
     DatasetOpt,
     DeviceOpt,
     JsonOpt,
+    ResumeOpt,
     SeedOpt,
     console,
     handle_errors,
+    is_main_rank,
     pin_threads,
     print_json,
     progress_bar,
@@ -38,9 +40,7 @@ def command(
         float | None,
         typer.Option("--window", help="Cut recordings into windows of this many seconds."),
     ] = None,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
-    ] = False,
+    resume: ResumeOpt = False,
     out: Annotated[
         str | None,
         typer.Option("--out", help="Model folder name under models/ (default audio-RECIPE-SEED)."),
@@ -71,9 +71,7 @@ def command(
             out=out,
             members=members,
         )
-        import os
-
-        main = int(os.environ.get("RANK", "0")) == 0
+        main = is_main_rank()
         with progress_bar(
             "train-audio", enabled=main and not json_ and sys.stderr.isatty()
         ) as update:

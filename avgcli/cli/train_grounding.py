@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -12,9 +11,11 @@ from avgcli.cli.common import (
     DatasetOpt,
     DeviceOpt,
     JsonOpt,
+    ResumeOpt,
     SeedOpt,
     console,
     handle_errors,
+    is_main_rank,
     pin_threads,
     print_json,
     progress_bar,
@@ -34,9 +35,7 @@ def command(
     ] = False,
     device: DeviceOpt = "cpu",
     seed: SeedOpt = None,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
-    ] = False,
+    resume: ResumeOpt = False,
     out: Annotated[
         str | None, typer.Option("--out", help="Model folder name under models/.")
     ] = None,
@@ -60,7 +59,7 @@ def command(
             resume=resume,
             out=out,
         )
-        main = int(os.environ.get("RANK", "0")) == 0
+        main = is_main_rank()
         with progress_bar("train-grounding", enabled=main and not json_) as update:
             result = run_train_grounding(cfg, progress=update)
         if not main:
