@@ -229,12 +229,27 @@ def test_no_audio_baseline_makes_no_sound_and_picks_at_random() -> None:
 def test_active_stops_early_with_a_confident_model() -> None:
     n = len(CLASSES)
     sharp = {a: np.eye(n) * 200 for a in ACTIONS}
-    act = ActiveListen(FakeClassifier(), list(ACTIONS), 16000, sharp, threshold=0.95)
+    act = ActiveListen(
+        FakeClassifier(), list(ACTIONS), 16000, sharp, threshold=0.95, update="confusion"
+    )
     ep, _ = _episode(
         ["pill", "hawthorn"], "Find the bottle with the hawthorn, put it in the green bowl.", act
     )
     assert ep.placed == ["bottle_1"]
     assert ep.sound_actions == 2  # one action per bottle instead of four
+
+
+def test_active_posterior_update_is_fusion_with_an_early_stop() -> None:
+    n = len(CLASSES)
+    act = ActiveListen(
+        FakeClassifier(), list(ACTIONS), 16000, {a: np.eye(n) for a in ACTIONS}, threshold=0.97
+    )
+    pill = (CLASSES.index("pill") + 1) / 100
+    heard = act.listen(lambda a: np.full(10, pill, np.float32), "pill")
+    # one clip gives P(pill) = 0.89 < 0.97, the second 0.9986: stop after two of four
+    assert len(heard.actions) == 2 and heard.is_target and heard.p_target > 0.99
+    other = act.listen(lambda a: np.full(10, pill, np.float32), "tablet")
+    assert len(other.actions) == 1 and other.is_target is False  # P(tablet) < 0.03 at once
 
 
 def test_active_chooses_the_most_informative_action() -> None:

@@ -125,7 +125,7 @@ class AudioSettings(_Model):
         "of log-probabilities (posterior fusion).",
     )
     active_threshold: float = Field(
-        0.95,
+        0.97,
         gt=0.5,
         lt=1.0,
         description="Active listening stops once P(target) or P(not target) reaches this.",

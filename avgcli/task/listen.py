@@ -106,6 +106,7 @@ class ActiveListen:
         confusions: dict[str, np.ndarray],
         threshold: float = 0.95,
         prior: np.ndarray | None = None,
+        update: str = "posterior",
     ) -> None:
         missing = [a for a in actions if a not in confusions]
         if missing:
@@ -114,6 +115,9 @@ class ActiveListen:
         n = len(classifier.classes)
         self.confusions = {a: _smooth(np.asarray(confusions[a], float)) for a in actions}
         self.threshold = threshold
+        if update not in ("posterior", "confusion"):
+            raise ValueError(f"update={update!r}; use posterior or confusion")
+        self.update = update
         self.prior = np.full(n, 1.0 / n) if prior is None else np.asarray(prior, float)
 
     def expected_gain(self, belief: np.ndarray, action: str, t: int) -> float:
@@ -135,7 +139,12 @@ class ActiveListen:
             post = self.classifier.predict_proba([perform(action)], self.sr)[0]
             done.append(action)
             posts.append(post.round(4).tolist())
-            belief = belief * self.confusions[action][:, int(np.argmax(post))]
+            if self.update == "posterior":
+                # The model's posterior over a uniform training prior is a likelihood ratio;
+                # over four clips this is exactly posterior fusion.
+                belief = belief * np.clip(post, 1e-6, None)
+            else:
+                belief = belief * self.confusions[action][:, int(np.argmax(post))]
             belief /= belief.sum()
             if belief[t] >= self.threshold or belief[t] <= 1 - self.threshold:
                 break
