@@ -130,7 +130,7 @@ def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
     ("args", "code", "needle"),
     [
         (["eval-offline", "--audio-only", "--model", "nope"], 2, "no such audio model"),
-        (["eval-offline", "--grounding-only"], 3, "not built yet"),
+        (["eval-offline", "--grounding-only"], 2, "has no grounding model"),
         (["train-audio", "--recipe", "papr"], 2, "did you mean 'paper'"),
         (["train-audio", "--folds", "1"], 2, "at least 2"),
         (
