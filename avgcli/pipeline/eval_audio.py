@@ -44,23 +44,9 @@ class EvalAudioConfig:
 
 def resolve_model(ds: Dataset, model: str | None) -> tuple[str, Path]:
     """A model key of the manifest or a folder path -> (name, folder)."""
-    m = ds.manifest
-    audio = {k: v for k, v in m.models.items() if v.kind == "audio"}
-    if model is None:
-        key = m.active_models.get("audio")
-        if key is None:
-            raise UsageError(
-                f"data set {ds.root} has no audio model; train one with "
-                f"`avg train-audio --dataset {ds.root}`"
-            )
-        return key, ds.path(audio[key].path)
-    if model in audio:
-        return model, ds.path(audio[model].path)
-    for cand in (Path(model), ds.root / model, ds.root / "models" / model):
-        if (cand / "config.json").is_file():
-            return cand.name, cand
-    known = ", ".join(sorted(audio)) or "none"
-    raise UsageError(f"--model {model!r}: no such audio model folder (the data set has: {known})")
+    from avgcli.pipeline.models import resolve
+
+    return resolve(ds, "audio", model, "--model")
 
 
 def _columns(actions: list[str]) -> list[str]:

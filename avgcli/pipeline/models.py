@@ -1,4 +1,4 @@
-"""Finding a data set's trained models: ``--model PATH`` or the manifest's active model."""
+"""Finding a data set's trained models: a model key, a folder, or the manifest's active model."""
 
 from __future__ import annotations
 
@@ -10,27 +10,44 @@ from avgcli.manifest.io import Dataset
 TRAIN_COMMAND = {"audio": "avg train-audio", "grounding": "avg train-grounding"}
 
 
-def model_dir(ds: Dataset, kind: str, override: Path | None = None, flag: str = "--model") -> Path:
-    """The model folder to use for ``kind`` ("audio" or "grounding").
+def resolve(
+    ds: Dataset, kind: str, ref: str | Path | None = None, flag: str = "--model"
+) -> tuple[str, Path]:
+    """``(name, folder)`` of the ``kind`` model ("audio" or "grounding") to use.
+
+    ``ref`` is a key of ``manifest.models``, a model folder (absolute, relative to the working
+    directory, to the data set, or to its ``models/``), or ``None`` for the active model.
 
     Raises:
-        UsageError: the override is not a model folder, or the data set has no such model.
+        UsageError: no such model, or the data set has none of that kind (says how to train one).
     """
-    if override is not None:
-        path = override if override.is_absolute() or override.exists() else ds.root / override
+    models = {k: v for k, v in ds.manifest.models.items() if v.kind == kind}
+    if ref is None:
+        key = ds.manifest.active_models.get(kind)
+        if key is None or key not in models:
+            raise UsageError(
+                f"data set {ds.root} has no {kind} model; train one with "
+                f"`{TRAIN_COMMAND[kind]} --dataset {ds.root}` or pass {flag}"
+            )
+        path = ds.path(models[key].path)
         if not (path / "config.json").is_file():
-            raise UsageError(f"{flag} {override}: not a model folder (no config.json in it)")
-        return path
-    key = ds.manifest.active_models.get(kind)
-    if key is None:
-        raise UsageError(
-            f"data set {ds.root} has no {kind} model; train one with "
-            f"`{TRAIN_COMMAND[kind]} --dataset {ds.root}` or pass {flag}"
-        )
-    path = ds.path(ds.manifest.models[key].path)
-    if not (path / "config.json").is_file():
-        raise UsageError(
-            f"the {kind} model {key!r} is missing from {path}; retrain it with "
-            f"`{TRAIN_COMMAND[kind]}`"
-        )
-    return path
+            raise UsageError(
+                f"the {kind} model {key!r} is missing from {path}; retrain it with "
+                f"`{TRAIN_COMMAND[kind]}`"
+            )
+        return key, path
+    name = str(ref)
+    if name in models:
+        return name, ds.path(models[name].path)
+    for cand in (Path(name), ds.root / name, ds.root / "models" / name):
+        if (cand / "config.json").is_file():
+            return cand.name, cand
+    known = ", ".join(sorted(models)) or "none"
+    raise UsageError(f"{flag} {name!r}: no such {kind} model folder (the data set has: {known})")
+
+
+def model_dir(
+    ds: Dataset, kind: str, ref: str | Path | None = None, flag: str = "--model"
+) -> Path:
+    """The folder of :func:`resolve`."""
+    return resolve(ds, kind, ref, flag)[1]
