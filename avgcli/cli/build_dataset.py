@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -39,7 +38,7 @@ def command(
         cfg = BuildDatasetConfig(
             dataset=dataset, import_audio=import_audio, pattern=pattern, action=action
         )
-        with progress_bar("build-dataset", enabled=not json_ and sys.stderr.isatty()) as update:
+        with progress_bar("build-dataset", enabled=not json_) as update:
             result = run_build_dataset(cfg, progress=update, note=lambda s: console.print(s))
         if json_:
             print_json(result)

@@ -107,9 +107,9 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
     """A rich progress bar on stderr, fed by ``update(done, total, description)``.
 
     The bar appears at the first update, so a command that fails its input checks prints
-    only its error line.
+    only its error line, and only when stderr is a terminal, so logs and pipes stay clean.
     """
-    if not enabled:
+    if not enabled or not sys.stderr.isatty():
         yield lambda done, total, desc: None
         return
     bar = Progress(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -88,7 +87,7 @@ def command(
             method=method,
             limit=limit,
         )
-        with progress_bar("eval-offline", enabled=not json_ and sys.stderr.isatty()) as update:
+        with progress_bar("eval-offline", enabled=not json_) as update:
             result = run_eval_offline(cfg, progress=update)
         md = result.pop("markdown")
         if json_:

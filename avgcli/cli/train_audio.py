@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -72,9 +71,7 @@ def command(
             members=members,
         )
         main = is_main_rank()
-        with progress_bar(
-            "train-audio", enabled=main and not json_ and sys.stderr.isatty()
-        ) as update:
+        with progress_bar("train-audio", enabled=main and not json_) as update:
             result = run_train_audio(cfg, progress=update)
         if not main:
             return
