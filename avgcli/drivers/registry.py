@@ -8,6 +8,7 @@ from typing import Any
 
 from avgcli.drivers.base import Driver
 from avgcli.errors import UsageError, unknown
+from avgcli.manifest.schema import DriverSettings
 
 GROUP = "avgcli.drivers"
 BUILTIN = {
@@ -69,3 +70,14 @@ def make_driver(name: str, options: dict[str, Any]) -> Driver:
         return cls(options)
     except (ValueError, TypeError, KeyError) as e:
         raise UsageError(f"driver {name!r}: bad --driver-opt: {e}") from e
+
+
+def driver_for(settings: DriverSettings, name: str | None, options: dict[str, Any]) -> Driver:
+    """The driver a command should use: ``--driver`` or the manifest's default.
+
+    The manifest's default options apply only to the manifest's own driver; ``--driver-opt``
+    values override them.
+    """
+    chosen = name or settings.name
+    base = dict(settings.options) if chosen == settings.name else {}
+    return make_driver(chosen, {**base, **options})

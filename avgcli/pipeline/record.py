@@ -28,7 +28,7 @@ import soundfile as sf
 
 from avgcli import __version__
 from avgcli.drivers.base import ActionSpec, Driver, DriverError
-from avgcli.drivers.registry import make_driver
+from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
 from avgcli.fsio import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from avgcli.manifest.io import Dataset
@@ -375,13 +375,7 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     _check_fill(fill)
     jobs = plan_scenes(cfg, m) if cfg.scene is not None else plan_audio(cfg, m)
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
-    driver_name = cfg.driver or m.driver.name
-    options = (
-        {**m.driver.options, **cfg.driver_options}
-        if driver_name == m.driver.name
-        else dict(cfg.driver_options)
-    )
-    driver = make_driver(driver_name, options)
+    driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     result = RecordResult(dataset=str(ds.root))
     remove_stale_temps(ds.root / "raw")
     partial: list[Path] = []

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from avgcli.drivers.base import ActionSpec, Driver, DriverError
-from avgcli.drivers.registry import make_driver
+from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Manifest
@@ -166,11 +166,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     grounder = Grounder.load(g_dir, m)
     listeners = {p: make_listener(p, ds, a_dir, cfg.threshold) for p in policies}
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
-    name = cfg.driver or m.driver.name
-    opts = (
-        {**m.driver.options, **cfg.driver_options} if name == m.driver.name else cfg.driver_options
-    )
-    driver = make_driver(name, opts)
+    driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     folder = (
         cfg.trace_dir or ds.root / "traces" / f"{stamp}-{'compare' if cfg.compare else cfg.policy}"
@@ -185,7 +181,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     meta = {
         "instruction": cfg.instruction,
         "policies": policies,
-        "driver": name,
+        "driver": driver.name,
         "seed": seed,
         "scene": cfg.scene,
         "episodes": n_episodes,
