@@ -436,7 +436,10 @@ class Manifest(_Model):
             tids = [t.id for t in self.instructions.templates]
             dup_t = sorted({t for t in tids if tids.count(t) > 1})
             if dup_t:
-                raise ValueError(f"instructions.templates: duplicate id {dup_t[0]!r}")
+                raise ValueError(
+                    f"instructions.templates: duplicate id {dup_t[0]!r}; give every template its "
+                    "own id (the paper manifest uses e0-e6, c0-c6, x0-x6)"
+                )
         rec = [r.id for r in self.recordings]
         if len(set(rec)) != len(rec):
             raise ValueError("recordings: duplicate id")
