@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from avgcli.audio.decision import decide
 from avgcli.audio.features import FrameGeometry, TorchMfcc, add_deltas, mfcc_librosa
@@ -35,6 +36,18 @@ def test_torch_mfcc_matches_librosa(settings: MfccSettings) -> None:
         ref = mfcc_librosa(y, SR, settings)
         assert f.shape == ref.shape == (settings.n_mfcc, 1 + len(y) // 240)
         assert np.abs(f - ref).max() / np.abs(ref).max() < 1e-4
+
+
+def test_torch_mfcc_call_in_cpu_chunks_equals_one_pass() -> None:
+    """A batch larger than ``cpu_chunk`` is cut into chunks; the result must not change."""
+    rng = np.random.default_rng(1)
+    batch = rng.standard_normal((7, 4000)).astype(np.float32) * 0.1
+    tm = TorchMfcc(MfccSettings(), SR)
+    whole = tm(batch)
+    tm.cpu_chunk = 3
+    chunked = tm(batch)
+    assert chunked.shape == whole.shape == (7, 21, 1 + 4000 // 240)
+    assert torch.allclose(chunked, whole, atol=1e-5)
 
 
 def test_deltas_shape_and_constant_signal() -> None:

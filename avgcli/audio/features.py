@@ -129,48 +129,69 @@ class TorchMfcc:
         dct = _dct_matrix(settings.n_mfcc, settings.n_mels)  # (n_mfcc, n_mels)
         self.dct_t = torch.from_numpy(dct.T.copy()).to(self.device, torch.float32)
 
+    #: Rows transformed at a time on the CPU: 16 two-second clips keep the framed signal
+    #: (16 x 134 x 480 floats, 4 MB) in cache; one 256-row pass was 2x slower on 2 cores.
+    cpu_chunk = 16
+
     @torch.no_grad()
     def __call__(self, batch: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(batch, dtype=torch.float32, device=self.device)
         if x.ndim == 1:
             x = x[None]
-        g = self.geometry
         # librosa's centred STFT: zero-pad n_fft // 2 each side, frames every hop samples.
-        # Written as unfold + rfft (what torch.stft does) with frequency as the last axis, so
-        # the power, mel and DCT steps run on contiguous memory.
-        half = g.n_fft // 2
-        xp = torch.nn.functional.pad(x, (half, half))
-        n_frames = 1 + x.shape[1] // g.hop
+        half = self.geometry.n_fft // 2
+        n_frames = self.geometry.n_frames(x.shape[1])
+        step = self.cpu_chunk if self.device.type == "cpu" else x.shape[0]
+        out = [
+            self._mfcc_padded(torch.nn.functional.pad(c, (half, half)), n_frames)
+            for c in torch.split(x, max(1, step))
+        ]
+        return out[0] if len(out) == 1 else torch.cat(out)
+
+    def _mfcc_padded(self, xp: torch.Tensor, n_frames: int) -> torch.Tensor:
+        """Padded signal ``(B, n_samples + n_fft)`` -> ``(B, n_mfcc, n_frames)``.
+
+        Written as unfold + rfft (what ``torch.stft`` does) with frequency as the last axis, so
+        the power and mel steps run on contiguous memory; the DCT is applied from the left so
+        the result comes out ``(B, n_mfcc, T)`` contiguous.
+        """
+        g = self.geometry
         frames = xp.unfold(1, g.n_fft, g.hop)[:, :n_frames] * self.window  # (B, T, n_fft)
         spec = torch.fft.rfft(frames, dim=-1)  # (B, T, n_fft // 2 + 1)
         power = spec.real.square() + spec.imag.square()
         mel = torch.matmul(power, self.mel_t)  # (B, T, n_mels)
-        db = 10.0 * torch.log10(torch.clamp(mel, min=AMIN))
+        db = mel.clamp_(min=AMIN).log10_().mul_(10.0)  # power_to_db
         peak = db.amax(dim=(1, 2), keepdim=True)
         db = torch.maximum(db, peak - TOP_DB)  # librosa's per-clip top_db clamp
-        return torch.matmul(db, self.dct_t).transpose(1, 2)  # (B, n_mfcc, T)
+        return torch.matmul(self.dct_t.T, db.transpose(1, 2))  # (B, n_mfcc, T)
 
-    def clips(self, clips: list[np.ndarray], batch_size: int = 256) -> list[np.ndarray]:
+    def clips(self, clips: list[np.ndarray], batch_size: int | None = None) -> list[np.ndarray]:
         """MFCC of clips of any lengths: ``[(n_mfcc, n_frames_i)]`` float32.
 
-        Clips are zero-padded to the longest of their batch (sorted by length first). The
-        padding is the same zeros librosa's centred STFT pads with, it never raises the per-clip
+        Clips are sorted by length and taken ``batch_size`` at a time (default
+        :attr:`cpu_chunk` on the CPU, 256 on a GPU), each batch
+        zero-padded to its longest clip plus librosa's ``n_fft // 2`` on both sides. The padding
+        is the same zeros librosa's centred STFT pads with, it never raises the per-clip
         ``top_db`` peak, and frames past a clip's end are cut off, so each result equals
         :func:`mfcc_librosa` of that clip.
         """
         g = self.geometry
+        half = g.n_fft // 2
+        step = batch_size or (self.cpu_chunk if self.device.type == "cpu" else 256)
         order = sorted(range(len(clips)), key=lambda i: len(clips[i]))
-        result: dict[int, np.ndarray] = {}
-        for start in range(0, len(order), batch_size):
-            idx = order[start : start + batch_size]
-            n = max(len(clips[i]) for i in idx)
-            buf = np.zeros((len(idx), n), dtype=np.float32)
-            for row, i in enumerate(idx):
-                buf[row, : len(clips[i])] = clips[i]
-            feats = self(buf).cpu().numpy()
-            for row, i in enumerate(idx):
-                result[i] = np.ascontiguousarray(feats[row, :, : g.n_frames(len(clips[i]))])
-        return [result[i] for i in range(len(clips))]
+        result: list[np.ndarray] = [np.empty(0)] * len(clips)
+        with torch.no_grad():
+            for start in range(0, len(order), step):
+                idx = order[start : start + step]
+                n = max(len(clips[i]) for i in idx)
+                buf = np.zeros((len(idx), n + 2 * half), dtype=np.float32)
+                for row, i in enumerate(idx):
+                    buf[row, half : half + len(clips[i])] = clips[i]
+                xp = torch.from_numpy(buf).to(self.device)
+                feats = self._mfcc_padded(xp, g.n_frames(n)).cpu().numpy()
+                for row, i in enumerate(idx):
+                    result[i] = feats[row, :, : g.n_frames(len(clips[i]))].copy()
+        return result
 
 
 def add_deltas(feats: np.ndarray, width: int = 9) -> np.ndarray:
