@@ -2,8 +2,8 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/audio.py [--dataset D] [--threads 2]
 
-1. MFCC: batched torch (:class:`TorchMfcc`) vs a librosa loop over 2-s clips, clips per second
-   and the ratio (target >= 5x).
+1. MFCC: batched torch (:class:`TorchMfcc`) vs a librosa loop over 256 2-s clips, clips per
+   second (median of 5 alternating rounds) and the ratio (target >= 5x).
 2. ``avg train-audio --recipe paper`` wall time on the 960-clip paper protocol (12 contents x
    20 takes x 4 actions; target <= 60 s). With ``--dataset`` the data set's own audio table is
    used (e.g. one recorded with ``avg record --all``); otherwise a synthetic 960-clip set is
@@ -42,7 +42,9 @@ def synthetic_clip(rng: np.random.Generator, centre_hz: float, seconds: float = 
     return y.astype(np.float32)
 
 
-def bench_mfcc(n_clips: int = 256) -> tuple[float, float]:
+def bench_mfcc(n_clips: int = 256, rounds: int = 5) -> tuple[float, float]:
+    """Clips per second of the librosa loop and of the torch batch, the median of ``rounds``
+    alternating rounds (the two share the machine's state, so the ratio is fair)."""
     from avgcli.audio.features import TorchMfcc, mfcc_librosa
     from avgcli.manifest.schema import MfccSettings
 
@@ -51,15 +53,17 @@ def bench_mfcc(n_clips: int = 256) -> tuple[float, float]:
     clips = [synthetic_clip(rng, 2000.0) for _ in range(n_clips)]
     mfcc_librosa(clips[0], SR, s)  # warm up (numba, caches)
     tm = TorchMfcc(s, SR)
-    tm.clips(clips[:8])
-    t0 = time.perf_counter()
-    for c in clips:
-        mfcc_librosa(c, SR, s)
-    lib = n_clips / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
     tm.clips(clips)
-    fast = n_clips / (time.perf_counter() - t0)
-    return lib, fast
+    lib, fast = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for c in clips:
+            mfcc_librosa(c, SR, s)
+        lib.append(n_clips / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        tm.clips(clips)
+        fast.append(n_clips / (time.perf_counter() - t0))
+    return float(np.median(lib)), float(np.median(fast))
 
 
 def synthetic_dataset(folder: Path) -> Path:

@@ -126,6 +126,7 @@ class TorchMfcc:
         self.window = win.to(self.device)
         mel = _mel_basis(sample_rate, g.n_fft, settings.n_mels, settings.fmin, settings.fmax)
         self.mel_t = torch.from_numpy(mel.T.copy()).to(self.device)  # (n_fft // 2 + 1, n_mels)
+        self.mel_ri = self.mel_t.repeat_interleave(2, dim=0).contiguous()  # (n_fft + 2, n_mels)
         dct = _dct_matrix(settings.n_mfcc, settings.n_mels)  # (n_mfcc, n_mels)
         self.dct_t = torch.from_numpy(dct.T.copy()).to(self.device, torch.float32)
 
@@ -152,14 +153,15 @@ class TorchMfcc:
         """Padded signal ``(B, n_samples + n_fft)`` -> ``(B, n_mfcc, n_frames)``.
 
         Written as unfold + rfft (what ``torch.stft`` does) with frequency as the last axis, so
-        the power and mel steps run on contiguous memory; the DCT is applied from the left so
+        the power and mel steps run on contiguous memory and in one matrix product; the DCT is applied from the left so
         the result comes out ``(B, n_mfcc, T)`` contiguous.
         """
         g = self.geometry
         frames = xp.unfold(1, g.n_fft, g.hop)[:, :n_frames] * self.window  # (B, T, n_fft)
-        spec = torch.fft.rfft(frames, dim=-1)  # (B, T, n_fft // 2 + 1)
-        power = spec.real.square() + spec.imag.square()
-        mel = torch.matmul(power, self.mel_t)  # (B, T, n_mels)
+        spec = torch.view_as_real(torch.fft.rfft(frames, dim=-1))  # (B, T, n_fft // 2 + 1, 2)
+        # |X|^2 mel-weighted in one product: square re and im in place, and let the filterbank
+        # (each row repeated for re and im) do the sum re^2 + im^2.
+        mel = torch.matmul(spec.square_().flatten(-2), self.mel_ri)  # (B, T, n_mels)
         db = mel.clamp_(min=AMIN).log10_().mul_(10.0)  # power_to_db
         peak = db.amax(dim=(1, 2), keepdim=True)
         db = torch.maximum(db, peak - TOP_DB)  # librosa's per-clip top_db clamp
