@@ -164,3 +164,41 @@ def test_template_ids_are_unique() -> None:
     assert "duplicate id 'e0'" in msg
     ids = [t.id for t in paper_manifest().instructions.templates]  # type: ignore[union-attr]
     assert len(ids) == len(set(ids)) == 21
+
+
+def test_transactions_from_two_writers_lose_nothing(tmp_path: Path) -> None:
+    """Two commands registering models in one data set at once (as `make demo` runs
+    train-audio beside train-grounding): every entry survives, because each read-modify-write
+    re-reads the manifest under the lock."""
+    import threading
+    from datetime import UTC, datetime
+
+    from avgcli.manifest.schema import ModelEntry
+
+    save_manifest(tmp_path, paper_manifest())
+
+    def writer(tag: str) -> None:
+        ds = Dataset.open(tmp_path)  # opened once, as a command does at its start
+        for k in range(15):
+            with ds.transaction() as m:
+                m.models[f"{tag}-{k}"] = ModelEntry(
+                    kind="audio", path=f"models/{tag}-{k}", created=datetime.now(UTC),
+                    data_sha256="0" * 64,
+                )
+
+    threads = [threading.Thread(target=writer, args=(t,)) for t in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    models = load_manifest(tmp_path).models
+    assert sorted(models) == sorted(f"{t}-{k}" for t in ("a", "b") for k in range(15))
+
+
+def test_transaction_that_raises_saves_nothing(tmp_path: Path) -> None:
+    save_manifest(tmp_path, paper_manifest())
+    ds = Dataset.open(tmp_path)
+    with pytest.raises(RuntimeError), ds.transaction() as m:
+        m.name = "changed"
+        raise RuntimeError("boom")
+    assert load_manifest(tmp_path).name != "changed"

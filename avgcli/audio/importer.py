@@ -247,6 +247,6 @@ def import_audio(
                 "avg_version": __version__,
             },
         )
-    reindex(ds)
-    ds.save()
+    with ds.transaction():
+        reindex(ds)
     return ds, len(items), created

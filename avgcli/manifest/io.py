@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import platform
 import subprocess
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -17,6 +20,7 @@ from avgcli.fsio import atomic_write_text, resolve_inside
 from avgcli.manifest.schema import Manifest
 
 MANIFEST_NAME = "manifest.json"
+LOCK_NAME = ".manifest.lock"
 PAPER_DATASET = "datasets/paper"
 
 
@@ -128,4 +132,40 @@ class Dataset:
         return path.resolve().relative_to(self.root.resolve()).as_posix()
 
     def save(self) -> None:
-        save_manifest(self.root, self.manifest)
+        """Write the in-memory manifest as it is (use :meth:`transaction` to merge)."""
+        with manifest_lock(self.root):
+            save_manifest(self.root, self.manifest)
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[Manifest]:
+        """Read-modify-write of ``manifest.json`` under an exclusive lock.
+
+        Yields the manifest *as it is on disk now* (another command may have saved since this
+        one opened it), which the body changes; it is saved on a normal exit and becomes
+        :attr:`manifest`. Two commands working on one data set at once (``record --all``
+        beside ``record --scene``, ``train-audio`` beside ``train-grounding``) therefore never
+        drop each other's entries. A folder without a manifest yet keeps the in-memory one.
+        """
+        with manifest_lock(self.root):
+            if (self.root / MANIFEST_NAME).exists():
+                self.manifest = load_manifest(self.root)
+            yield self.manifest
+            save_manifest(self.root, self.manifest)
+
+
+@contextlib.contextmanager
+def manifest_lock(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``folder/.manifest.lock`` (``flock``; none on Windows)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows: no cross-process lock
+        yield
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / LOCK_NAME, os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)

@@ -66,5 +66,7 @@ def run_build_dataset(
 
         for name, info in build_scene_tables(ds, progress).items():
             tables[name] = {"path": str(ds.root / info["path"]), "rows": info["rows"]}
-    ds.save()
+    built = {name: ds.manifest.tables[name] for name in tables}
+    with ds.transaction() as m:  # merge: models registered meanwhile stay
+        m.tables.update(built)
     return {"dataset": str(ds.root), "tables": tables}

@@ -392,8 +392,8 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             else:
                 _record_scene(ds, driver, job, seed, cfg.overwrite, result, partial)
             if time.perf_counter() - last_save > SAVE_EVERY_S:
-                reindex(ds)
-                ds.save()
+                with ds.transaction():
+                    reindex(ds)
                 last_save = time.perf_counter()
         if progress is not None:
             progress(len(jobs), len(jobs), "done")
@@ -408,8 +408,8 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
         remove_stale_temps(ds.root / "raw")
-        reindex(ds)
-        ds.save()
+        with ds.transaction():  # under the lock: another record may be indexing too
+            reindex(ds)
         driver.disconnect()
         result.seconds = time.perf_counter() - t0
     return result

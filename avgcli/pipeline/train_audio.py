@@ -457,18 +457,17 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                 },
             )
             clf.save(folder, metrics, _card(name, recipe, data, metrics, ds))
-            ds = Dataset.open(cfg.dataset)  # re-read: another step may have saved meanwhile
-            ds.manifest.models[name] = ModelEntry(
-                kind="audio",
-                path=ds.rel(folder),
-                created=datetime.now(UTC),
-                data_sha256=data.data_hash,
-                metrics={k: float(v) for k, v in metrics.items() if isinstance(v, int | float)},
-            )
-            if cfg.activate:
-                ds.manifest.active_models["audio"] = name
-                ds.manifest.audio.decision = recipe.decision
-            ds.save()
+            with ds.transaction() as m:  # another step may have saved meanwhile
+                m.models[name] = ModelEntry(
+                    kind="audio",
+                    path=ds.rel(folder),
+                    created=datetime.now(UTC),
+                    data_sha256=data.data_hash,
+                    metrics={k: float(v) for k, v in metrics.items() if isinstance(v, int | float)},
+                )
+                if cfg.activate:
+                    m.active_models["audio"] = name
+                    m.audio.decision = recipe.decision
         result = {
             "model_dir": str(folder),
             "val_accuracy": round(res.best_val, 4),

@@ -80,16 +80,15 @@ def run_train_grounding(
         result["val_map50"] = val["map50"]
         result["steps"] = outcome.steps
         result["wall_seconds"] = round(time.perf_counter() - t0, 1)
-        ds = Dataset.open(cfg.dataset)  # re-read: others may have written meanwhile
-        ds.manifest.models[name] = ModelEntry(
-            kind="grounding",
-            path=ds.rel(folder),
-            created=datetime.now(UTC),
-            data_sha256=data_hash,
-            metrics={"val_tra": float(val["tra_all"]), "val_map50": float(val["map50"])},
-        )
-        ds.manifest.active_models["grounding"] = name
-        ds.save()
+        with ds.transaction() as m:  # others may have written meanwhile
+            m.models[name] = ModelEntry(
+                kind="grounding",
+                path=ds.rel(folder),
+                created=datetime.now(UTC),
+                data_sha256=data_hash,
+                metrics={"val_tra": float(val["tra_all"]), "val_map50": float(val["map50"])},
+            )
+            m.active_models["grounding"] = name
     distributed.barrier(info)
     distributed.shutdown(info)
     return result
