@@ -153,8 +153,8 @@ class TorchMfcc:
         """Padded signal ``(B, n_samples + n_fft)`` -> ``(B, n_mfcc, n_frames)``.
 
         Written as unfold + rfft (what ``torch.stft`` does) with frequency as the last axis, so
-        the power and mel steps run on contiguous memory and in one matrix product; the DCT is applied from the left so
-        the result comes out ``(B, n_mfcc, T)`` contiguous.
+        the power and mel steps run on contiguous memory and in one matrix product; the DCT is
+        applied from the left so the result comes out ``(B, n_mfcc, T)`` contiguous.
         """
         g = self.geometry
         frames = xp.unfold(1, g.n_fft, g.hop)[:, :n_frames] * self.window  # (B, T, n_fft)
