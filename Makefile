@@ -57,15 +57,25 @@ GEPOCHS  :=
 EPISODES := 50
 endif
 
+# Two cores, two lanes: each torch job runs on one thread, so the audio lane (record --all,
+# later train-audio + Table I) runs in the background beside the scene/grounding lane; its
+# output is kept in $(DEMO)/logs and printed when the lane is joined.
+LOGS := $(DEMO)/logs
 demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper
-	$(AVG) record -d $(DEMO) --all $(TAKES)
-	for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done
+	@mkdir -p $(LOGS)
+	@echo "== record: 960 audio takes (background) and the scenes of types 1-6"
+	@$(AVG) record -d $(DEMO) --all $(TAKES) > $(LOGS)/record-audio.log 2>&1 & pid=$$!; \
+	for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done; \
+	wait $$pid; rc=$$?; cat $(LOGS)/record-audio.log; exit $$rc
 	$(AVG) build-dataset -d $(DEMO)
-	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS)
-	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST)
-	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
-	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(DEMO)/reports/demo
+	@echo "== train-audio (paper, best) and Table I in the background; train-grounding here"
+	@( $(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
+	  $(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
+	  $(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(DEMO)/reports/demo \
+	) > $(LOGS)/audio.log 2>&1 & pid=$$!; \
+	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS); g=$$?; \
+	wait $$pid; rc=$$?; cat $(LOGS)/audio.log; test $$g -eq 0 && exit $$rc || exit $$g
 	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo
 	$(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
 	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo

@@ -116,3 +116,21 @@ def test_generation_targets_and_heldout() -> None:
         assert len(x.target_ids) == 1 and x.destination_id is None
         p = parse_instruction(x.text, M)
         assert p.type == "exploratory" and p.relation == x.relation
+
+
+def test_directional_share_of_training_relations() -> None:
+    """The training split asks directional relations more often than "on" (the weak spot);
+    without a share every relation word comes equally often."""
+    lay = _scene()
+    rels = unambiguous_relations(lay, M.instructions.relations, ["banana", "book"])
+    words = {r for r, _, _ in rels}
+    assert "on" in words and len(words) >= 2
+    tpl = templates_for(M, "exploratory", "train")
+
+    def share_on(directional_share: float | None) -> float:
+        rng = np.random.default_rng(3)
+        xs = generate_for_scene("5/00000", lay, M, "exploratory", 2000, tpl, rng, directional_share)
+        return sum(x.relation == "on" for x in xs) / len(xs)
+
+    assert share_on(None) == pytest.approx(1 / len(words), abs=0.03)
+    assert share_on(0.8) == pytest.approx(0.2, abs=0.03)

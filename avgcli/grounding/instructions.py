@@ -42,6 +42,11 @@ import numpy as np
 from avgcli.layout import Layout, SceneObject
 from avgcli.manifest.schema import InstructionTemplate, InstructionType, Manifest
 
+#: Training split only: in a scene with both, a directional relation ("left of the box") is
+#: asked 4 times as often as "on". "on" is available in most scenes and easy; the directional
+#: relations were the weak spot (docs/grounding.md). Validation and test keep every relation
+#: word equally often, the protocol's distribution.
+TRAIN_DIRECTIONAL_SHARE = 0.8
 CONE = 45.0  # degrees either side of the relation's direction
 MARGIN = 10.0  # degrees of safety either side of the cone edge
 REACH = 0.25  # of the image width
@@ -165,10 +170,15 @@ def generate_for_scene(
     n: int,
     templates: list[InstructionTemplate],
     rng: np.random.Generator,
+    directional_share: float | None = None,
 ) -> list[Instruction]:
     """Up to ``n`` instructions of type ``itype`` for one scene, phrasings drawn from
     ``templates``. Fewer (possibly none) when the scene cannot support the type: no bottle,
-    no nameable bowl, or no unambiguous relation."""
+    no nameable bowl, or no unambiguous relation.
+
+    ``directional_share``: for an exploratory instruction in a scene that has both an ``on``
+    pair and a directional one, the probability of a directional relation (``None``: every
+    relation word equally often). The training split uses :data:`TRAIN_DIRECTIONAL_SHARE`."""
     assert m.instructions is not None
     bottles = _free_bottles(layout)
     if not bottles or not templates:
@@ -205,6 +215,15 @@ def generate_for_scene(
             # directional ones (unambiguous with a margin) far less often.
             kinds = [r[0] for r in rels]
             weights = np.array([1.0 / kinds.count(k) for k in kinds])
+            on = np.array([k == "on" for k in kinds])
+            if directional_share is not None and on.any() and not on.all():
+                # "on" pairs share 1 - directional_share, the directional pairs the rest
+                # (each directional word still equally often among them).
+                weights = np.where(
+                    on,
+                    weights * (1 - directional_share) / weights[on].sum(),
+                    weights * directional_share / weights[~on].sum(),
+                )
             rel, lm, bottle = rels[int(rng.choice(len(rels), p=weights / weights.sum()))]
             lm_id = lm.id
             others = [c for c in m.content_names if c != bottle.contents]

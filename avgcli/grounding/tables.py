@@ -24,7 +24,13 @@ import numpy as np
 import pyarrow as pa
 
 from avgcli.errors import UsageError
-from avgcli.grounding.instructions import Instruction, generate_for_scene, quota, templates_for
+from avgcli.grounding.instructions import (
+    TRAIN_DIRECTIONAL_SHARE,
+    Instruction,
+    generate_for_scene,
+    quota,
+    templates_for,
+)
 from avgcli.layout import Layout
 from avgcli.manifest.io import Dataset
 from avgcli.seeding import stable_seed
@@ -197,7 +203,10 @@ def generate_instructions(ds: Dataset, scenes: list[dict[str, Any]]) -> list[Ins
                     rng = np.random.default_rng(
                         stable_seed(m.provenance.seed, "instr", s["scene_id"], itype, round_)
                     )
-                    new = generate_for_scene(s["scene_id"], s["layout"], m, itype, n, tpls, rng)
+                    new = generate_for_scene(
+                        s["scene_id"], s["layout"], m, itype, n, tpls, rng,
+                        TRAIN_DIRECTIONAL_SHARE if split == "train" else None,
+                    )
                     got.extend(new)
                     if new:
                         able.append(s)
