@@ -14,7 +14,13 @@ from avgcli.grounding.parse import parse_instruction
 from avgcli.layout import Layout, SceneObject
 from avgcli.manifest.io import load_manifest
 from avgcli.task.episode import Truth, judge, run_episode
-from avgcli.task.listen import ActiveListen, FullListen, NoAudio, decide_contents
+from avgcli.task.listen import (
+    ActiveListen,
+    FullListen,
+    NoAudio,
+    decide_contents,
+    existence_prior,
+)
 from avgcli.task.trace import Trace, read_trace
 
 from .conftest import PAPER
@@ -250,6 +256,54 @@ def test_active_posterior_update_is_fusion_with_an_early_stop() -> None:
     assert len(heard.actions) == 2 and heard.is_target and heard.p_target > 0.99
     other = act.listen(lambda a: np.full(10, pill, np.float32), "tablet")
     assert len(other.actions) == 1 and other.is_target is False  # P(tablet) < 0.03 at once
+
+
+def test_existence_prior_grows_as_bottles_are_ruled_out() -> None:
+    assert existence_prior([], 4) == pytest.approx(0.25)  # one of four, a priori
+    # a confident rejection (LR 0.1) moves its share to the three left
+    assert existence_prior([0.1], 3) == pytest.approx(1 / 3.1)
+    assert existence_prior([0.1, 0.1, 0.1], 1) == pytest.approx(1 / 1.3)
+    assert existence_prior([1.0, 1.0], 2) == pytest.approx(0.25)  # nothing learnt: no change
+
+
+def test_active_uses_the_existence_premise_on_the_last_bottle() -> None:
+    """Three bottles, the hawthorn in the last one: once the first two are ruled out, the
+    last needs fewer clips than the first (its prior is high), and the answer is right."""
+    n = len(CLASSES)
+    act = ActiveListen(
+        FakeClassifier(), list(ACTIONS), 16000, {a: np.eye(n) for a in ACTIONS}, threshold=0.97
+    )
+    ep, _ = _episode(
+        ["pill", "tablet", "hawthorn"],
+        "Find the bottle with the hawthorn, put it in the green bowl.",
+        act,
+    )
+    assert ep.placed == ["bottle_2"]
+    per_bottle = [len(ex.heard.actions) for ex in ep.examined]
+    # P(hawthorn) 1/3 before the first bottle: one "pill" clip leaves 0.05 > 0.03, a second
+    # rules it out; the last bottle starts at 0.997 and one clip confirms it
+    assert per_bottle == [2, 2, 1]
+    priors = [ex.heard.prior_target for ex in ep.examined]
+    assert priors[0] == pytest.approx(1 / 3) and priors[2] > priors[1] > priors[0]
+    # without the premise (a bare listen) one clip is not enough for the hawthorn
+    alone = act.listen(lambda a: np.full(10, (CLASSES.index("hawthorn") + 1) / 100, np.float32),
+                       "hawthorn")  # fmt: skip
+    assert len(alone.actions) == 2
+
+
+def test_active_answer_is_the_arg_max_like_fusion() -> None:
+    """After all four clips the active answer is posterior fusion's, even when P(target) is
+    below one half (twelve classes)."""
+    n = len(CLASSES)
+    act = ActiveListen(
+        FakeClassifier(), list(ACTIONS), 16000, {a: np.eye(n) for a in ACTIONS}, threshold=0.999
+    )
+    pill, tablet = ((CLASSES.index(c) + 1) / 100 for c in ("pill", "tablet"))
+    seq = iter([pill, tablet, pill, tablet])  # P(pill) = P(tablet) after all four, ~0.5 each
+    heard = act.listen(lambda a: np.full(10, next(seq), np.float32), "pill")
+    assert len(heard.actions) == 4
+    assert heard.p_target is not None and heard.p_target <= 0.5
+    assert heard.is_target == (heard.decided == "pill")
 
 
 def test_active_chooses_the_most_informative_action() -> None:

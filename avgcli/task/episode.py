@@ -26,7 +26,7 @@ import numpy as np
 
 from avgcli.drivers.base import ActionSpec, Driver, DriverError, Target
 from avgcli.layout import Layout
-from avgcli.task.listen import Heard, ListenPolicy, NoAudio
+from avgcli.task.listen import Heard, ListenPolicy, NoAudio, existence_prior
 from avgcli.task.trace import Trace
 
 SOUND_ACTIONS = ("yaw", "roll", "pitch", "shake")
@@ -203,8 +203,8 @@ def _execute(
             trace.clip(name, samples, clip.sample_rate, clip.meta)
         return samples
 
-    def listen(ex: Examined) -> Heard:
-        heard = listener.listen(perform, target_contents)
+    def listen(ex: Examined, prior: float | None = None) -> Heard:
+        heard = listener.listen(perform, target_contents, prior)
         ex.heard = heard
         log(
             "classify",
@@ -213,6 +213,7 @@ def _execute(
             is_target=heard.is_target,
             actions=heard.actions,
             p_target=heard.p_target,
+            prior_target=heard.prior_target,
         )
         return heard
 
@@ -234,12 +235,18 @@ def _execute(
     no_audio = isinstance(listener, NoAudio)
     if parsed.type == "existence":
         order = [int(rng.integers(len(cands)))] if no_audio else list(range(len(cands)))
-        for i in order:
+        ratios: list[float] = []  # what the bottles put back said (the active policy's prior)
+        for k, i in enumerate(order):
             ex = pick(i)
             result.examined.append(ex)
-            if no_audio or listen(ex).is_target:
+            if no_audio:
                 place(ex)
                 break
+            heard = listen(ex, existence_prior(ratios, len(order) - k))
+            if heard.is_target:
+                place(ex)
+                break
+            ratios.append(heard.likelihood_ratio() or 1.0)
             put_back(ex)
     elif parsed.type == "classification":
         if no_audio:

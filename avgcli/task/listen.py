@@ -50,6 +50,33 @@ class Heard:
     actions: list[str] = field(default_factory=list)
     posteriors: list[list[float]] = field(default_factory=list)  # per clip
     p_target: float | None = None
+    prior_target: float | None = None  # P(target) before the first clip (active policy)
+
+    def likelihood_ratio(self) -> float | None:
+        """What the clips said about "target": posterior odds / prior odds (``None`` when
+        the policy kept no belief)."""
+        if self.p_target is None or self.prior_target is None:
+            return None
+        return _odds(self.p_target) / _odds(self.prior_target)
+
+
+def _odds(p: float) -> float:
+    p = min(max(p, 1e-9), 1 - 1e-9)
+    return p / (1 - p)
+
+
+def existence_prior(ratios: list[float], unexamined: int) -> float:
+    """P(the next bottle holds the target) under the existence premise.
+
+    "Find the bottle with the hawthorn" presupposes one such bottle among the candidates,
+    each equally likely a priori. The bottles put back so far have likelihood ratios
+    ``ratios`` (posterior odds / prior odds of "target"), each one not yet examined ratio 1:
+
+        P(next is target) = 1 / (sum_i LR_i + n_unexamined)
+
+    so after a confident rejection the remaining bottles become more likely.
+    """
+    return 1.0 / (float(sum(ratios)) + max(1, unexamined))
 
 
 def binary_entropy(p: float | np.ndarray) -> np.ndarray:
@@ -85,7 +112,8 @@ class FullListen:
             method,
         )
 
-    def listen(self, perform: PerformFn, target: str) -> Heard:
+    def listen(self, perform: PerformFn, target: str, prior_target: float | None = None) -> Heard:
+        """All actions; ``prior_target`` is ignored (the paper decides from the clips alone)."""
         clips = [perform(a) for a in self.actions]
         post = self.classifier.predict_proba(clips, self.sr)
         k = decide_contents(post, self.method)
@@ -127,9 +155,17 @@ class ActiveListen:
         p_t_given_j = post[t] / np.clip(post.sum(axis=0), 1e-12, None)
         return float(binary_entropy(belief[t]) - (p_j * binary_entropy(p_t_given_j)).sum())
 
-    def listen(self, perform: PerformFn, target: str) -> Heard:
+    def listen(self, perform: PerformFn, target: str, prior_target: float | None = None) -> Heard:
+        """Listen until sure; ``prior_target`` (optional) is P(target) before the first clip,
+        e.g. :func:`existence_prior`; the other contents share the rest in the ratio of
+        :attr:`prior`."""
         t = self.classifier.classes.index(target)
         belief = self.prior.copy()
+        if prior_target is not None:
+            rest = np.delete(belief, t)
+            belief = belief * (1 - prior_target) / max(rest.sum(), 1e-12)
+            belief[t] = prior_target
+        p0 = float(belief[t])
         left = list(self.actions)
         done: list[str] = []
         posts: list[list[float]] = []
@@ -148,8 +184,13 @@ class ActiveListen:
             belief /= belief.sum()
             if belief[t] >= self.threshold or belief[t] <= 1 - self.threshold:
                 break
+        # The answer is the belief's arg-max, as the paper's rule decides: after an early stop
+        # it agrees with the threshold (P(target) >= thr > 0.5, or <= 1 - thr < 1 / n), and
+        # after all four actions it is exactly posterior fusion. "P(target) >= 0.5" instead
+        # turned away true targets that fusion would have taken (12 classes: the arg-max
+        # can sit well below 0.5).
         decided = self.classifier.classes[int(np.argmax(belief))]
-        return Heard(decided, bool(belief[t] >= 0.5), done, posts, float(belief[t]))
+        return Heard(decided, decided == target, done, posts, float(belief[t]), p0)
 
 
 class NoAudio:
@@ -157,7 +198,7 @@ class NoAudio:
 
     name = "no-audio"
 
-    def listen(self, perform: PerformFn, target: str) -> Heard:
+    def listen(self, perform: PerformFn, target: str, prior_target: float | None = None) -> Heard:
         return Heard(None, None)
 
 
