@@ -6,8 +6,12 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 AVG    := $(BIN)/avg
 STAMP  := $(VENV)/.installed-dev
-DEMO   ?= datasets/demo
 QUICK  ?=
+ifeq ($(QUICK),1)
+DEMO   ?= datasets/demo-quick
+else
+DEMO   ?= datasets/demo
+endif
 
 export OMP_NUM_THREADS ?= 1
 export PIP_DISABLE_PIP_VERSION_CHECK = 1
@@ -41,14 +45,17 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/record_speed.py
 
 # QUICK=1: a small first look (a few minutes); default: the paper's sizes.
+# QUICK=1 works in its own folder with the camera at 128 px (4x fewer pixels per step).
 ifeq ($(QUICK),1)
+INIT     := --image-width 128
 TAKES    := --takes 6
 SCENES   := --count 40
 AEPOCHS  := --epochs 15
 BEST     := --members 1 --epochs 15
-GEPOCHS  := --epochs 10
+GEPOCHS  := --epochs 25
 EPISODES := 10
 else
+INIT     :=
 TAKES    :=
 SCENES   :=
 AEPOCHS  :=
@@ -62,7 +69,7 @@ endif
 # output is kept in $(DEMO)/logs and printed when the lane is joined.
 LOGS := $(DEMO)/logs
 demo: $(STAMP)
-	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper
+	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper $(INIT)
 	@mkdir -p $(LOGS)
 	@echo "== record: 960 audio takes (background) and the scenes of types 1-6"
 	@$(AVG) record -d $(DEMO) --all $(TAKES) > $(LOGS)/record-audio.log 2>&1 & pid=$$!; \
@@ -82,4 +89,4 @@ demo: $(STAMP)
 	@echo "report: $(DEMO)/reports/demo/report.md"
 
 clean-demo:
-	rm -rf $(DEMO)
+	rm -rf datasets/demo datasets/demo-quick

@@ -202,3 +202,17 @@ def test_transaction_that_raises_saves_nothing(tmp_path: Path) -> None:
         m.name = "changed"
         raise RuntimeError("boom")
     assert load_manifest(tmp_path).name != "changed"
+
+
+def test_init_image_width_scales_the_camera(tmp_path: Path) -> None:
+    from avgcli.manifest.paper import default_camera
+    from avgcli.pipeline.init import run_init
+
+    run_init(tmp_path / "q", Path("datasets/paper"), image_width=128)
+    cam = load_manifest(tmp_path / "q").camera
+    want = default_camera(128, 128)
+    assert cam.camera_to_robot == want.camera_to_robot
+    for k in ("width", "height", "fx", "fy", "cx", "cy"):
+        assert getattr(cam, k) == pytest.approx(getattr(want, k))
+    with pytest.raises(UsageError, match="--image-width"):
+        run_init(tmp_path / "r", Path("datasets/paper"), image_width=8)

@@ -22,13 +22,23 @@ def command(
     ] = None,
     seed: SeedOpt = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing manifest.")] = False,
+    image_width: Annotated[
+        int | None,
+        typer.Option(
+            "--image-width",
+            help="The same camera at another resolution, pixels across (e.g. 128 for a quick "
+            "look; default: --from's).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Create FOLDER/manifest.json with the settings of --from and no recordings."""
     with handle_errors():
         if folder.resolve() == from_.resolve():
             raise UsageError("FOLDER and --from are the same folder")
-        path = run_init(folder, from_, name=name, seed=seed, force=force)
+        path = run_init(
+            folder, from_, name=name, seed=seed, force=force, image_width=image_width
+        )
         console.print(f"created {path}")
         if json_:
             print_json({"dataset": str(folder), "manifest": str(path)})

@@ -7,7 +7,7 @@ from pathlib import Path
 from avgcli import __version__
 from avgcli.errors import UsageError
 from avgcli.manifest.io import MANIFEST_NAME, load_manifest, save_manifest
-from avgcli.manifest.schema import Provenance
+from avgcli.manifest.schema import Camera, Provenance
 
 
 def run_init(
@@ -17,11 +17,17 @@ def run_init(
     name: str | None = None,
     seed: int | None = None,
     force: bool = False,
+    image_width: int | None = None,
 ) -> Path:
     """Copy ``source``'s manifest settings into ``folder`` without recordings, tables, models.
 
-    Returns the path of the new manifest.
+    ``image_width`` (pixels): the same camera (pose, field of view) at another resolution:
+    width, height, focal lengths and principal point scaled together, e.g. 128 for a quick
+    first look (4x fewer pixels for the grounding network). Returns the path of the new
+    manifest.
     """
+    if image_width is not None and not 32 <= image_width <= 4096:
+        raise UsageError(f"--image-width {image_width}: use 32 to 4096 pixels")
     target = folder / MANIFEST_NAME
     if target.exists() and not force:
         raise UsageError(f"{target} exists; pass --force to replace it")
@@ -32,9 +38,26 @@ def run_init(
     m.tables = {}
     m.models = {}
     m.active_models = {}
+    if image_width is not None:
+        m.camera = scaled_camera(m.camera, image_width)
     m.provenance = Provenance(
         avg_version=__version__, seed=seed if seed is not None else m.provenance.seed
     )
     folder.mkdir(parents=True, exist_ok=True)
     save_manifest(folder, m)
     return target
+
+
+def scaled_camera(cam: Camera, width: int) -> Camera:
+    """``cam`` at ``width`` pixels across (height in proportion): same pose and field of view."""
+    k = width / cam.width
+    return cam.model_copy(
+        update={
+            "width": width,
+            "height": max(1, round(cam.height * k)),
+            "fx": cam.fx * k,
+            "fy": cam.fy * k,
+            "cx": cam.cx * k,
+            "cy": cam.cy * k,
+        }
+    )
