@@ -52,6 +52,7 @@ class InstructionSet:
     types: list[str]
     heldout: list[bool]
     template_ids: list[str]
+    landmark: torch.Tensor | None = None  # (I,) long index of the relation's landmark, -1 none
 
 
 def load_scenes(
@@ -107,12 +108,15 @@ def load_instructions(ds: Dataset, scenes: SceneSet) -> InstructionSet:
     n_max = scenes.boxes.shape[1]
     target = torch.zeros(len(rows), n_max, dtype=torch.bool)
     dest = torch.full((len(rows),), -1, dtype=torch.long)
+    landmark = torch.full((len(rows),), -1, dtype=torch.long)
     for i, r in enumerate(rows):
         ids = scenes.ids[where[r["scene_id"]]]
         for t in r["target_ids"]:
             target[i, ids.index(t)] = True
         if r["destination_id"] is not None:
             dest[i] = ids.index(r["destination_id"])
+        if r.get("landmark_id") is not None and r["landmark_id"] in ids:
+            landmark[i] = ids.index(r["landmark_id"])
     return InstructionSet(
         texts=[r["text"] for r in rows],
         scene=torch.tensor([where[r["scene_id"]] for r in rows], dtype=torch.long),
@@ -121,6 +125,7 @@ def load_instructions(ds: Dataset, scenes: SceneSet) -> InstructionSet:
         types=[r["type"] for r in rows],
         heldout=[bool(r["heldout"]) for r in rows],
         template_ids=[r["template_id"] for r in rows],
+        landmark=landmark,
     )
 
 

@@ -4,6 +4,12 @@ One step takes ``images_per_step`` training scenes and ``expressions_per_image``
 scene's instructions. Loss = YOLO candidate loss on the images + BCE on the target score of
 every true object + BCE on the destination score; the region attention is trained on the true
 boxes (jittered by a few pixels), and at test time runs on the head's NMS candidates.
+
+Landmark attention: for a relational instruction ("the bottle left of the box") the first
+attention head of every candidate is also taught where the landmark is,
+``L_lm = -log sum_{p in box(landmark)} beta_{n,0,p}`` (weight ``landmark_weight``). The type-6
+misses were bottles chosen relative to the wrong object when the box was half hidden under a
+bottle; the offsets in u_loc can only tell "left of" if the head looks at the right object.
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ class TrainSettings:
     grounding_weight: float = 1.0
     jitter_px: float = 2.0
     decoy_rate: float = 0.5
+    landmark_weight: float = 0.5
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -88,6 +95,7 @@ class TrainStep(nn.Module):
         img_index: torch.Tensor,
         target: torch.Tensor,
         dest: torch.Tensor,
+        landmark: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         vis = self.net.visual(images)
         l_det = self.net.head.loss(vis.raw, boxes, classes, mask)
@@ -99,7 +107,7 @@ class TrainStep(nn.Module):
         flip = other & (torch.rand_like(boxes[..., 0]) < self.settings.decoy_rate)
         decoy = torch.where(flip, torch.randint_like(classes, 0, 2), classes)
         f_t = self.net.text(tokens, lengths)
-        s = self.net.ground(vis, f_t, img_index, boxes + jitter, decoy)
+        s, beta = self.net.ground_with_attention(vis, f_t, img_index, boxes + jitter, decoy)
         valid = mask[img_index].float()  # (E, N)
         l_tgt = (
             F.binary_cross_entropy_with_logits(s[..., 0], target.float(), reduction="none") * valid
@@ -110,13 +118,54 @@ class TrainStep(nn.Module):
         l_dst = (
             F.binary_cross_entropy_with_logits(s[..., 1], dest_t, reduction="none") * valid
         ).sum() / valid.sum().clamp(min=1)
+        l_lm = landmark_attention_loss(beta, boxes, img_index, landmark, valid, self.net.size)
         loss = l_det / 10.0 + self.settings.grounding_weight * 4.0 * (l_tgt + l_dst)
+        loss = loss + self.settings.landmark_weight * l_lm
         parts = {
             "det": float(l_det.detach()),
             "target": float(l_tgt.detach()),
             "dest": float(l_dst.detach()),
+            "landmark": float(l_lm.detach()),
         }
         return loss, parts
+
+
+def landmark_attention_loss(
+    beta: torch.Tensor,
+    boxes: torch.Tensor,
+    img_index: torch.Tensor,
+    landmark: torch.Tensor,
+    valid: torch.Tensor,
+    size: tuple[int, int],
+) -> torch.Tensor:
+    """L_lm = -log (attention mass of head 0 inside the landmark's box), averaged over the
+    real candidates of the relational expressions.
+
+    Args:
+        beta: (E, N, heads, h*w) region attention over the stride-16 positions.
+        boxes: (B, N, 4) true boxes, pixels; img_index: (E,) image of each expression.
+        landmark: (E,) index of the landmark object, -1 for none.
+        valid: (E, N) 1 for real objects.
+        size: image (W, H), pixels.
+    """
+    rel = landmark >= 0
+    if not bool(rel.any()):
+        return beta.sum() * 0.0
+    P = beta.shape[-1]
+    W, H = size
+    h = w = round(P**0.5)  # square input: a (h, w) grid of stride-16 positions
+    lm = boxes[img_index[rel], landmark[rel]]  # (R, 4)
+    ys = (torch.arange(h, device=beta.device) + 0.5) * (H / h)
+    xs = (torch.arange(w, device=beta.device) + 0.5) * (W / w)
+    py, px = (t.reshape(1, -1) for t in torch.meshgrid(ys, xs, indexing="ij"))
+    inside = (px >= lm[:, 0:1]) & (px < lm[:, 2:3]) & (py >= lm[:, 1:2]) & (py < lm[:, 3:4])
+    # a landmark smaller than a cell still owns the cell of its centre
+    cx, cy = (lm[:, 0] + lm[:, 2]) / 2, (lm[:, 1] + lm[:, 3]) / 2
+    own = (cy / (H / h)).long().clamp(0, h - 1) * w + (cx / (W / w)).long().clamp(0, w - 1)
+    inside[torch.arange(len(lm)), own] = True
+    mass = (beta[rel, :, 0, :] * inside[:, None, :].float()).sum(-1)  # (R, N)
+    v = valid[rel]
+    return -(torch.log(mass.clamp(min=1e-6)) * v).sum() / v.sum().clamp(min=1)
 
 
 def cosine_lr(step: int, total: int, warmup: int) -> float:
@@ -252,6 +301,11 @@ def train_grounding(
     if info.enabled:
         step_mod = nn.parallel.DistributedDataParallel(step_mod)
     tokens_all, lengths_all = encode_texts(vocab, instr.texts)
+    landmarks = (
+        instr.landmark
+        if instr.landmark is not None
+        else torch.full((len(instr.texts),), -1, dtype=torch.long)
+    )
     # every rank must see the same number of steps; small data sets shrink the step
     n_scenes = len({int(i) for i in instr.scene})
     settings.images_per_step = max(1, min(settings.images_per_step, n_scenes // info.world_size))
@@ -263,7 +317,7 @@ def train_grounding(
         rng = np.random.default_rng([settings.seed, epoch])
         batches = _batches(scenes, instr, settings, rng)[info.rank :: info.world_size]
         batches = batches[:steps_per_epoch]
-        sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0}
+        sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0, "landmark": 0.0}
         for b, (group, picks) in enumerate(batches):
             for g in opt.param_groups:
                 g["lr"] = settings.lr * cosine_lr(step, total, settings.warmup_steps)
@@ -283,6 +337,7 @@ def train_grounding(
                 img_index.to(dev),
                 instr.target[e_idx].to(dev),
                 instr.dest[e_idx].to(dev),
+                landmarks[e_idx].to(dev),
             )
             opt.zero_grad(set_to_none=True)
             loss.backward()
