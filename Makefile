@@ -59,7 +59,7 @@ INIT     :=
 TAKES    :=
 SCENES   :=
 AEPOCHS  :=
-BEST     := --members 1
+BEST     :=
 GEPOCHS  :=
 EPISODES := 50
 endif
