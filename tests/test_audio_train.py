@@ -209,3 +209,26 @@ def test_ensemble_recipe_saves_and_loads(tiny: Dataset, monkeypatch: pytest.Monk
     rng = np.random.default_rng(5)
     probs = clf.predict_proba([burst_clip(rng, CLASSES["rice"])], SR_TEST)
     assert probs.shape == (1, 3) and np.isclose(probs.sum(), 1)
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_padded_bigru_equals_packed_nn_gru(layers: int) -> None:
+    """BiGRU on a padded batch gives the numbers of nn.GRU(bidirectional) on a packed one, and
+    loads its state dict (older model folders)."""
+    from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+    from avgcli.audio.model import BiGRU
+
+    torch.manual_seed(0)
+    ref = torch.nn.GRU(5, 7, num_layers=layers, batch_first=True, bidirectional=True)
+    new = BiGRU(5, 7, layers, dropout=0.0)
+    new.load_state_dict(ref.state_dict())
+    lengths = torch.tensor([9, 4, 1, 6])
+    x = torch.randn(4, 9, 5)
+    mask = torch.arange(9)[None, :] < lengths[:, None]
+    x = x * mask[:, :, None]
+    out, h_n = ref(pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False))
+    seq_ref, _ = pad_packed_sequence(out, batch_first=True, total_length=9)
+    seq, last = new(x, lengths, mask)
+    assert torch.allclose(seq, seq_ref, atol=1e-6)
+    assert torch.allclose(last, torch.cat([h_n[-2], h_n[-1]], dim=1), atol=1e-6)

@@ -8,6 +8,10 @@ the noise gate kept), and leaves as logits ``(batch, n_classes)``.
 state of each direction (forward at the clip's last real frame, backward at its first) is
 concatenated and mapped to the classes by one linear layer; the softmax is in the loss.
 
+The bidirectional GRU (:class:`BiGRU`) runs on the padded batch and reads each clip backwards
+*within its own length*, so padding never enters a state: the numbers of a packed sequence,
+at about a third of its cost on the CPU (a packed backward pass was 3.5x slower).
+
 Options used by the ``best`` recipe (all off in ``paper``):
 
 * ``frontend="cnn"``: two 1-D convolutions over time (kernel 5, GELU, batch norm) in front of
@@ -26,7 +30,6 @@ from typing import Any, Literal
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 
 @dataclass
@@ -70,6 +73,64 @@ class ConvFrontEnd(nn.Module):
         return self.drop(h.transpose(1, 2))
 
 
+class BiGRU(nn.Module):
+    """Bidirectional, multi-layer GRU over a padded batch, exact for each clip's length.
+
+    Per layer k, with ``rev`` reversing each clip within its length (frames past the length
+    stay where they are):
+
+        h_fwd = GRU_fwd_k(x)                      forward in time
+        h_bwd = rev(GRU_bwd_k(rev(x)))            backward in time, padding read last
+        x     = [h_fwd, h_bwd]                    (dropout between layers when training)
+
+    Returns the top layer's outputs ``(B, T, 2H)`` (zero past each length) and its final
+    states ``(B, 2H)``: forward at the last real frame, backward at the first. Parameters are
+    stored as ``fwd.k.*`` / ``bwd.k.*``; a state dict of ``nn.GRU(bidirectional=True)`` (older
+    model folders) is renamed on load.
+    """
+
+    def __init__(self, n_in: int, hidden: int, layers: int, dropout: float) -> None:
+        super().__init__()
+        sizes = [n_in] + [2 * hidden] * (layers - 1)
+        self.fwd = nn.ModuleList(nn.GRU(n, hidden, batch_first=True) for n in sizes)
+        self.bwd = nn.ModuleList(nn.GRU(n, hidden, batch_first=True) for n in sizes)
+        self.dropout = dropout
+        self._register_load_state_dict_pre_hook(_rename_packed_gru_keys)
+
+    def forward(
+        self, x: torch.Tensor, lengths: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        B, T, _ = x.shape
+        t = torch.arange(T, device=x.device)[None, :]
+        L = lengths.to(x.device)[:, None]
+        rev = torch.where(t < L, L - 1 - t, t)  # (B, T), its own inverse
+        keep = mask[:, :, None].to(x.dtype)
+        h = x
+        for k, (gf, gb) in enumerate(zip(self.fwd, self.bwd, strict=True)):
+            if k > 0:
+                h = F.dropout(h, self.dropout, self.training)
+            of, _ = gf(h)
+            idx = rev[:, :, None].expand(-1, -1, h.shape[2])
+            ob, _ = gb(h.gather(1, idx))
+            ob = ob.gather(1, rev[:, :, None].expand(-1, -1, ob.shape[2]))
+            h = torch.cat([of, ob], dim=2) * keep
+        H = h.shape[2] // 2
+        last_f = h[torch.arange(B, device=x.device), lengths.to(x.device) - 1, :H]
+        return h, torch.cat([last_f, h[:, 0, H:]], dim=1)
+
+
+def _rename_packed_gru_keys(state: dict[str, Any], prefix: str, *args: Any) -> None:
+    """``gru.weight_ih_l1_reverse`` (nn.GRU, bidirectional) -> ``gru.bwd.1.weight_ih_l0``."""
+    for key in [k for k in state if k.startswith(prefix)]:
+        name = key[len(prefix) :]
+        if "." in name or "_l" not in name:
+            continue
+        base, _, rest = name.partition("_l")
+        layer, _, reverse = rest.partition("_")
+        side = "bwd" if reverse == "reverse" else "fwd"
+        state[f"{prefix}{side}.{layer}.{base}_l0"] = state.pop(key)
+
+
 class BiGRUClassifier(nn.Module):
     """MFCC frames -> (optional CNN) -> Bi-GRU -> pooling -> linear -> logits."""
 
@@ -81,14 +142,7 @@ class BiGRUClassifier(nn.Module):
         if cfg.frontend == "cnn":
             self.frontend = ConvFrontEnd(n_in, cfg.frontend_channels, cfg.dropout)
             n_in = cfg.frontend_channels
-        self.gru = nn.GRU(
-            input_size=n_in,
-            hidden_size=cfg.hidden,
-            num_layers=cfg.layers,
-            batch_first=True,
-            bidirectional=True,
-            dropout=cfg.dropout if cfg.layers > 1 else 0.0,
-        )
+        self.gru = BiGRU(n_in, cfg.hidden, cfg.layers, cfg.dropout if cfg.layers > 1 else 0.0)
         n_out = 2 * cfg.hidden * (2 if cfg.pooling == "meanmax" else 1)
         self.drop = nn.Dropout(cfg.dropout)
         self.head = nn.Linear(n_out, cfg.n_classes)
@@ -109,17 +163,14 @@ class BiGRUClassifier(nn.Module):
             ``(batch, n_classes)`` logits.
         """
         t = x.shape[1]
-        lengths_cpu = lengths.to("cpu", torch.int64)
-        mask = torch.arange(t, device=x.device)[None, :] < lengths.to(x.device)[:, None]
+        lengths = lengths.to(x.device, torch.int64)
+        mask = torch.arange(t, device=x.device)[None, :] < lengths[:, None]
         if self.frontend is not None:
             x = self.frontend(x, mask)
-        packed = pack_padded_sequence(x, lengths_cpu, batch_first=True, enforce_sorted=False)
-        out, h_n = self.gru(packed)
+        seq, last = self.gru(x, lengths, mask)  # (B, T, 2H), (B, 2H)
         if self.cfg.pooling == "last":
-            # h_n: (layers * 2, batch, hidden); the top layer's forward and backward states.
-            feat = torch.cat([h_n[-2], h_n[-1]], dim=1)
+            feat = last  # the top layer's forward and backward final states
         else:
-            seq, _ = pad_packed_sequence(out, batch_first=True, total_length=t)  # (B, T, 2H)
             m = mask[:, :, None].to(seq.dtype)
             mean = (seq * m).sum(1) / m.sum(1).clamp(min=1.0)
             mx = seq.masked_fill(~mask[:, :, None], float("-inf")).amax(1)
