@@ -53,6 +53,7 @@ SCENES   := --count 40
 AEPOCHS  := --epochs 15
 BEST     := --members 1 --epochs 15
 GEPOCHS  := --epochs 25
+EVAL     := --limit 48
 EPISODES := 10
 else
 INIT     :=
@@ -61,6 +62,7 @@ SCENES   :=
 AEPOCHS  :=
 BEST     :=
 GEPOCHS  :=
+EVAL     :=
 EPISODES := 50
 endif
 
@@ -83,9 +85,12 @@ demo: $(STAMP)
 	) > $(LOGS)/audio.log 2>&1 & pid=$$!; \
 	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS); g=$$?; \
 	wait $$pid; rc=$$?; cat $(LOGS)/audio.log; test $$g -eq 0 && exit $$rc || exit $$g
-	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo
-	$(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
-	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo
+	@echo "== online runs (scenes 1, 2; three policies) in the background; Tables I and III here"
+	@( $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo && \
+	  $(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo \
+	) > $(LOGS)/online.log 2>&1 & pid=$$!; \
+	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo $(EVAL); e=$$?; \
+	wait $$pid; rc=$$?; cat $(LOGS)/online.log; test $$e -eq 0 && exit $$rc || exit $$e
 	@echo "report: $(DEMO)/reports/demo/report.md"
 
 clean-demo:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from avgcli.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from avgcli.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text, file_lock
 
 _STATE = ".report-sections.json"
 
@@ -48,6 +48,10 @@ class Report:
 
     def __post_init__(self) -> None:
         self.folder = Path(self.folder)
+        self._changes: list[tuple[str, Any]] = []  # what this process added, in order
+        self._load()
+
+    def _load(self) -> None:
         state = self.folder / _STATE
         if state.is_file():
             try:
@@ -63,7 +67,14 @@ class Report:
 
     def add_section(self, title: str, markdown: str) -> None:
         """Add (or replace, by title) a section."""
-        self.sections = [s for s in self.sections if s["title"] != title]
+        self._changes.append(("section", (title, markdown)))
+        self._add_section(title, markdown)
+
+    def _add_section(self, title: str, markdown: str) -> None:
+        for s in self.sections:
+            if s["title"] == title:  # a re-run replaces its section in place
+                s["markdown"] = markdown
+                return
         self.sections.append({"title": title, "markdown": markdown})
 
     def add_figure(self, name: str, fig: Any, caption: str = "") -> str:
@@ -79,6 +90,10 @@ class Report:
 
     def set(self, key: str, value: Any) -> None:
         """Set a value in report.json; ``a.b.c`` nests."""
+        self._changes.append(("value", (key, value)))
+        self._set(key, value)
+
+    def _set(self, key: str, value: Any) -> None:
         node = self.values
         parts = key.split(".")
         for p in parts[:-1]:
@@ -86,13 +101,24 @@ class Report:
         node[parts[-1]] = value
 
     def write(self) -> Path:
+        """Write ``report.md`` and ``report.json``. Under a lock, the folder's current state
+        is re-read and this report's sections and values are applied on top, so two commands
+        writing one report folder at once (`make demo` runs eval-offline beside run-task)
+        keep each other's sections."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        md = [f"# {self.title}", ""]
-        for s in self.sections:
-            md += [f"## {s['title']}", "", s["markdown"].rstrip(), ""]
-        atomic_write_text(self.folder / "report.md", "\n".join(md))
-        atomic_write_json(self.folder / "report.json", self.values)
-        atomic_write_json(self.folder / _STATE, self.sections)
+        with file_lock(self.folder / ".report.lock"):
+            self._load()
+            for kind, change in self._changes:
+                if kind == "section":
+                    self._add_section(*change)
+                else:
+                    self._set(*change)
+            md = [f"# {self.title}", ""]
+            for s in self.sections:
+                md += [f"## {s['title']}", "", s["markdown"].rstrip(), ""]
+            atomic_write_text(self.folder / "report.md", "\n".join(md))
+            atomic_write_json(self.folder / "report.json", self.values)
+            atomic_write_json(self.folder / _STATE, self.sections)
         return self.folder / "report.md"
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import platform
 import subprocess
 from collections.abc import Iterator
@@ -16,7 +15,7 @@ from pydantic import ValidationError
 
 from avgcli import __version__
 from avgcli.errors import ManifestError
-from avgcli.fsio import atomic_write_text, resolve_inside
+from avgcli.fsio import atomic_write_text, file_lock, resolve_inside
 from avgcli.manifest.schema import Manifest
 
 MANIFEST_NAME = "manifest.json"
@@ -153,19 +152,6 @@ class Dataset:
             save_manifest(self.root, self.manifest)
 
 
-@contextlib.contextmanager
-def manifest_lock(folder: Path) -> Iterator[None]:
-    """An exclusive advisory lock on ``folder/.manifest.lock`` (``flock``; none on Windows)."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows: no cross-process lock
-        yield
-        return
-    folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder / LOCK_NAME, os.O_CREAT | os.O_RDWR, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        os.close(fd)
+def manifest_lock(folder: Path) -> contextlib.AbstractContextManager[None]:
+    """An exclusive advisory lock on ``folder/.manifest.lock`` (see :func:`file_lock`)."""
+    return file_lock(folder / LOCK_NAME)
