@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -79,13 +80,21 @@ def atomic_path(path: Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
-def remove_stale_temps(folder: Path) -> int:
-    """Delete temp files left by an interrupted writer under ``folder``; returns the count."""
+def remove_stale_temps(folder: Path, min_age_s: float = 0.0) -> int:
+    """Delete temp files left by an interrupted writer under ``folder``; returns the count.
+
+    ``min_age_s``: only temps not modified for that many seconds. Another process writing
+    into the same data set (``record --all`` beside ``record --scene``) has fresh temps in
+    flight; they must not be taken for leftovers.
+    """
     n = 0
     if not folder.exists():
         return 0
+    now = time.time()
     for p in folder.rglob(".*.tmp"):
         with contextlib.suppress(FileNotFoundError):
+            if min_age_s and now - p.stat().st_mtime < min_age_s:
+                continue
             p.unlink()
             n += 1
     return n

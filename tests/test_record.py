@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -163,3 +165,18 @@ def test_unbuilt_commands_say_so() -> None:
     for cmd in ("record", "build-dataset", "train-audio", "train-grounding", "eval-offline",
                 "run-task"):
         assert cmd in result.output
+
+
+def test_leftover_temps_go_but_a_writer_beside_keeps_its_own(paper_ds: Dataset) -> None:
+    """`make demo` records audio and scenes at once into one data set: a scene recorder must
+    not delete the audio recorder's temp file in flight, yet a leftover of a killed writer
+    (untouched for minutes) is cleaned up."""
+    folder = paper_ds.root / "raw" / "audio" / "pill" / "yaw"
+    folder.mkdir(parents=True)
+    fresh, old = folder / ".0000.flac.abc.tmp", folder / ".0001.flac.def.tmp"
+    fresh.write_bytes(b"in flight")
+    old.write_bytes(b"left by kill -9")
+    an_hour_ago = time.time() - 3600
+    os.utime(old, (an_hour_ago, an_hour_ago))
+    run_record(RecordConfig(dataset=paper_ds.root, objects=["pill"], actions=["roll"], takes=1))
+    assert fresh.exists() and not old.exists()

@@ -37,6 +37,9 @@ from avgcli.seeding import stable_seed
 
 AUDIO_DIR = "raw/audio"
 SCENE_DIR = "raw/scenes"
+#: A temp file untouched this long is a leftover of a killed writer (one take or scene is
+#: written in milliseconds); younger ones may belong to another record running beside.
+STALE_TEMP_S = 120.0
 SAVE_EVERY_S = 5.0
 
 Progress = Callable[[int, int, str], None]
@@ -377,7 +380,8 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
     driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     result = RecordResult(dataset=str(ds.root))
-    remove_stale_temps(ds.root / "raw")
+    raw = ds.root / (SCENE_DIR if cfg.scene is not None else AUDIO_DIR)
+    remove_stale_temps(raw, STALE_TEMP_S)
     partial: list[Path] = []
     t0 = time.perf_counter()
     last_save = t0
@@ -407,7 +411,7 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
         for p in partial:
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
-        remove_stale_temps(ds.root / "raw")
+        remove_stale_temps(raw, STALE_TEMP_S)
         with ds.transaction():  # under the lock: another record may be indexing too
             reindex(ds)
         driver.disconnect()
