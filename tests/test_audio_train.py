@@ -61,6 +61,15 @@ def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
     probs = clf.predict_proba(clips, 44100)
     assert probs.shape == (4, 3) and np.allclose(probs.sum(1), 1)
     assert clf.classes[decide(probs, "fusion")[0]] == "nails"
+    # a clip heard before is answered from the cache: the same numbers, no network run
+    fresh = AudioClassifier.load(folder)
+    calls = []
+    real = fresh.model.forward
+    fresh.model.forward = lambda *a: calls.append(1) or real(*a)  # type: ignore[method-assign]
+    again = fresh.predict_proba([clips[2], clips[0]], 44100)
+    assert np.allclose(again, probs[[2, 0]], atol=1e-6) and len(calls) == 1
+    assert np.array_equal(fresh.predict_proba([clips[0], clips[2]], 44100), again[[1, 0]])
+    assert len(calls) == 1
 
 
 def test_deterministic_for_a_seed_and_resume_continues(tiny: Dataset) -> None:
