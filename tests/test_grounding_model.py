@@ -57,7 +57,7 @@ def test_small_network_shapes_and_scores() -> None:
         assert [tuple(v.shape[2:]) for v in vis.f_v] == [(2, 2), (4, 4), (8, 8)]
         f_t = net.text(torch.tensor([[2, 3, 4], [5, 6, 7]]), torch.tensor([3, 3]))
         boxes = torch.tensor([[[0, 0, 10, 10.0], [20, 20, 40, 40]]] * 2)
-        s = net.ground(vis, f_t, torch.tensor([0, 1]), boxes, torch.tensor([[0, 1]] * 2))
+        s, _ = net.ground(vis, f_t, torch.tensor([0, 1]), boxes, torch.tensor([[0, 1]] * 2))
     assert s.shape == (2, 2, 2)
     assert len(detect(net.head, vis.raw)) == 2
 

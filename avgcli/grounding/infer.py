@@ -75,7 +75,8 @@ def score_scenes(
     probs_all = torch.zeros(0, n_max, 2)
     if flat:
         tok, lengths = encode_texts(vocab, flat)
-        probs_all = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes).sigmoid()
+        scores, _ = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes)
+        probs_all = scores.sigmoid()
     out, k = [], 0
     for b, (bx, sc, cl) in enumerate(dets):
         n = len(bx)

@@ -100,21 +100,10 @@ class GroundingNet(nn.Module):
         img_index: torch.Tensor,
         boxes: torch.Tensor,
         classes: torch.Tensor,
-    ) -> torch.Tensor:
-        """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
-        with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,)."""
-        return self.ground_with_attention(vis, f_t, img_index, boxes, classes)[0]
-
-    def ground_with_attention(
-        self,
-        vis: Visual,
-        f_t: torch.Tensor,
-        img_index: torch.Tensor,
-        boxes: torch.Tensor,
-        classes: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`ground` and the region attention beta (E, N, heads, h*w) over the
-        stride-16 positions."""
+        """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
+        with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,),
+        and the region attention beta (E, N, heads, h*w) over the stride-16 positions."""
         f_m = self.fusion([v[img_index] for v in vis.f_v], f_t)
         return self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size, f_t)
 

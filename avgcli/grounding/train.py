@@ -107,7 +107,7 @@ class TrainStep(nn.Module):
         flip = other & (torch.rand_like(boxes[..., 0]) < self.settings.decoy_rate)
         decoy = torch.where(flip, torch.randint_like(classes, 0, 2), classes)
         f_t = self.net.text(tokens, lengths)
-        s, beta = self.net.ground_with_attention(vis, f_t, img_index, boxes + jitter, decoy)
+        s, beta = self.net.ground(vis, f_t, img_index, boxes + jitter, decoy)
         valid = mask[img_index].float()  # (E, N)
         l_tgt = (
             F.binary_cross_entropy_with_logits(s[..., 0], target.float(), reduction="none") * valid
