@@ -140,3 +140,27 @@ def test_select_and_tra_rule() -> None:
     assert instruction_correct(sc, cands, dest, gt, target, 3)
     assert not instruction_correct(sc, [0], dest, gt, target, 3)  # a bottle missing
     assert not instruction_correct(sc, cands, None, gt, target, 3)  # destination missing
+
+
+def test_landmark_attention_loss_rewards_looking_at_the_landmark() -> None:
+    """L_lm is ~0 when head 0 attends inside the landmark's box, large when it looks away,
+    and zero without relational expressions; a landmark smaller than a cell owns its cell."""
+    from avgcli.grounding.train import landmark_attention_loss
+
+    h = w = 16
+    boxes = torch.tensor([[[96.0, 96.0, 160.0, 160.0], [0.0, 0.0, 20.0, 20.0], [3, 3, 5, 5]]])
+    img = torch.zeros(1, dtype=torch.long)
+    valid = torch.ones(1, 3)
+    on_box = torch.zeros(1, 3, 2, h * w)
+    on_box[..., 8 * w + 8] = 1.0  # the cell centred at (136, 136), inside box 0
+    away = torch.zeros(1, 3, 2, h * w)
+    away[..., 15 * w + 15] = 1.0  # the far corner
+    lm0 = torch.tensor([0])
+    assert float(landmark_attention_loss(on_box, boxes, img, lm0, valid, (256, 256))) < 1e-5
+    assert float(landmark_attention_loss(away, boxes, img, lm0, valid, (256, 256))) > 10
+    tiny = torch.zeros(1, 3, 2, h * w)
+    tiny[..., 0] = 1.0  # cell (0, 0) holds the 2-px landmark's centre
+    small = landmark_attention_loss(tiny, boxes, img, torch.tensor([2]), valid, (256, 256))
+    assert float(small) < 1e-5
+    none = landmark_attention_loss(away, boxes, img, torch.tensor([-1]), valid, (256, 256))
+    assert float(none) == 0.0

@@ -31,6 +31,7 @@ from torch import nn
 from avgcli import distributed
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_text
+from avgcli.grounding.attention import offsets
 from avgcli.grounding.boxes import kmeans_anchors
 from avgcli.grounding.data import (
     InstructionSet,
@@ -155,10 +156,7 @@ def landmark_attention_loss(
     W, H = size
     h = w = round(P**0.5)  # square input: a (h, w) grid of stride-16 positions
     lm = boxes[img_index[rel], landmark[rel]]  # (R, 4)
-    ys = (torch.arange(h, device=beta.device) + 0.5) * (H / h)
-    xs = (torch.arange(w, device=beta.device) + 0.5) * (W / w)
-    py, px = (t.reshape(1, -1) for t in torch.meshgrid(ys, xs, indexing="ij"))
-    inside = (px >= lm[:, 0:1]) & (px < lm[:, 2:3]) & (py >= lm[:, 1:2]) & (py < lm[:, 3:4])
+    inside = offsets(lm[:, None], h, w, size)[:, 0, :, 3].bool()  # (R, P), o_{n,p}'s flag
     # a landmark smaller than a cell still owns the cell of its centre
     cx, cy = (lm[:, 0] + lm[:, 2]) / 2, (lm[:, 1] + lm[:, 3]) / 2
     own = (cy / (H / h)).long().clamp(0, h - 1) * w + (cx / (W / w)).long().clamp(0, w - 1)
