@@ -246,7 +246,8 @@ def _execute(
             if heard.is_target:
                 place(ex)
                 break
-            ratios.append(heard.likelihood_ratio() or 1.0)
+            lr = heard.likelihood_ratio()
+            ratios.append(1.0 if lr is None else lr)  # no belief kept: nothing learnt
             put_back(ex)
     elif parsed.type == "classification":
         if no_audio:
