@@ -194,3 +194,19 @@ def visible_table_region(
         raise ValueError("the camera does not see the table plane in all four image corners")
     p = pixel_to_robot(camera, corners, d)
     return float(p[:, 0].min()), float(p[:, 0].max()), float(p[:, 1].min()), float(p[:, 1].max())
+
+
+def scaled_camera(cam: Camera, width: int) -> Camera:
+    """``cam`` at ``width`` pixels across (height in proportion): the same pose and field of
+    view, so fx, fy, cx, cy scale with the image."""
+    k = width / cam.width
+    return cam.model_copy(
+        update={
+            "width": width,
+            "height": max(1, round(cam.height * k)),
+            "fx": cam.fx * k,
+            "fy": cam.fy * k,
+            "cx": cam.cx * k,
+            "cy": cam.cy * k,
+        }
+    )

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from avgcli import __version__
+from avgcli.camera import scaled_camera
 from avgcli.errors import UsageError
 from avgcli.manifest.io import MANIFEST_NAME, load_manifest, save_manifest
-from avgcli.manifest.schema import Camera, Provenance
+from avgcli.manifest.schema import Provenance
 
 
 def run_init(
@@ -47,17 +48,3 @@ def run_init(
     save_manifest(folder, m)
     return target
 
-
-def scaled_camera(cam: Camera, width: int) -> Camera:
-    """``cam`` at ``width`` pixels across (height in proportion): same pose and field of view."""
-    k = width / cam.width
-    return cam.model_copy(
-        update={
-            "width": width,
-            "height": max(1, round(cam.height * k)),
-            "fx": cam.fx * k,
-            "fy": cam.fy * k,
-            "cx": cam.cx * k,
-            "cy": cam.cy * k,
-        }
-    )
