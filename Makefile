@@ -66,32 +66,32 @@ EVAL     :=
 EPISODES := 50
 endif
 
-# Two cores, two lanes: each torch job runs on one thread, so the audio lane (record --all,
-# later train-audio + Table I) runs in the background beside the scene/grounding lane; its
-# output is kept in $(DEMO)/logs and printed when the lane is joined.
+# Two cores, two lanes: each torch job runs on one thread, so one lane runs in the background
+# beside the other. $(call beside,NAME,BACKGROUND,FOREGROUND): BACKGROUND's output goes to
+# $(LOGS)/NAME.log and is printed when both have finished; the step fails if either did.
 LOGS := $(DEMO)/logs
+REPORT := $(DEMO)/reports/demo
+beside = ( $(2) ) > $(LOGS)/$(1).log 2>&1 & pid=$$!; ( $(3) ); f=$$?; \
+	wait $$pid; b=$$?; cat $(LOGS)/$(1).log; test $$f -eq 0 && exit $$b || exit $$f
+
+RECORD_SCENES = for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done
+AUDIO_LANE = $(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
+	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
+	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(REPORT)
+ONLINE_LANE = $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(REPORT) && \
+	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(REPORT)
+
 demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper $(INIT)
 	@mkdir -p $(LOGS)
 	@echo "== record: 960 audio takes (background) and the scenes of types 1-6"
-	@$(AVG) record -d $(DEMO) --all $(TAKES) > $(LOGS)/record-audio.log 2>&1 & pid=$$!; \
-	for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done; \
-	wait $$pid; rc=$$?; cat $(LOGS)/record-audio.log; exit $$rc
+	@$(call beside,record-audio,$(AVG) record -d $(DEMO) --all $(TAKES),$(RECORD_SCENES))
 	$(AVG) build-dataset -d $(DEMO)
 	@echo "== train-audio (paper, best) and Table I in the background; train-grounding here"
-	@( $(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
-	  $(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
-	  $(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(DEMO)/reports/demo \
-	) > $(LOGS)/audio.log 2>&1 & pid=$$!; \
-	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS); g=$$?; \
-	wait $$pid; rc=$$?; cat $(LOGS)/audio.log; test $$g -eq 0 && exit $$rc || exit $$g
+	@$(call beside,audio,$(AUDIO_LANE),$(AVG) train-grounding -d $(DEMO) $(GEPOCHS))
 	@echo "== online runs (scenes 1, 2; three policies) in the background; Tables I and III here"
-	@( $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo && \
-	  $(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(DEMO)/reports/demo \
-	) > $(LOGS)/online.log 2>&1 & pid=$$!; \
-	$(AVG) eval-offline -d $(DEMO) --report $(DEMO)/reports/demo $(EVAL); e=$$?; \
-	wait $$pid; rc=$$?; cat $(LOGS)/online.log; test $$e -eq 0 && exit $$rc || exit $$e
-	@echo "report: $(DEMO)/reports/demo/report.md"
+	@$(call beside,online,$(ONLINE_LANE),$(AVG) eval-offline -d $(DEMO) --report $(REPORT) $(EVAL))
+	@echo "report: $(REPORT)/report.md"
 
 clean-demo:
 	rm -rf datasets/demo datasets/demo-quick
