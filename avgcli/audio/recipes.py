@@ -9,8 +9,10 @@ stopping on the validation split.
 ``best`` keeps the data and the splits and changes the method: MFCC + deltas over *all*
 frames (no gate: under loud ego-noise the gate throws away the quiet grain sounds that tell
 cicada slough and empty apart), a small CNN front end, mean+max pooling over time, dropout
-and weight decay, crop/gain/noise augmentation, an ensemble of three seeds (mean posterior),
-and posterior fusion (sum of log-probabilities) of the four clips.
+and weight decay, crop/gain/noise augmentation in feature space, two extra copies of every
+training clip with the arm's ego-noise (an empty-bottle recording of the same action) added
+(:mod:`avgcli.audio.augment`), an ensemble of three seeds (mean posterior), and posterior
+fusion (sum of log-probabilities) of the four clips.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class Recipe:
     patience: int = 8
     label_smoothing: float = 0.0
     augment: bool = False
+    noise_mix: int = 0  # noisy copies per training clip (ego-noise from empty-bottle clips)
     decision: Literal["vote", "fusion"] = "vote"
     members: int = 1  # an ensemble of this many networks (different seeds)
 
@@ -61,6 +64,7 @@ RECIPES: dict[str, Recipe] = {
         patience=10,
         label_smoothing=0.05,
         augment=True,
+        noise_mix=2,
         gate=False,
         decision="fusion",
         members=3,

@@ -34,10 +34,11 @@ import torch
 import torch.nn.functional as F
 
 from avgcli import distributed as dist_utils
+from avgcli.audio.augment import NoiseMix, mix_ego_noise
 from avgcli.audio.cache import cached_features
 from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
 from avgcli.audio.decision import decide
-from avgcli.audio.frontend import FeatureSpec, Normaliser, quiet_warnings
+from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser, quiet_warnings
 from avgcli.audio.model import BiGRUClassifier, Ensemble, ModelConfig, pad_batch
 from avgcli.audio.recipes import Recipe, get_recipe
 from avgcli.audio.splits import assign_folds
@@ -51,6 +52,8 @@ from avgcli.seeding import stable_seed
 Progress = Callable[[int, int, str], None]
 CHECKPOINT = "checkpoint.pt"
 MIN_LOSS_GAIN = 0.02
+#: The content whose recordings are the arm's ego-noise for ``Recipe.noise_mix``.
+NOISE_CONTENT = "empty"
 
 
 @dataclass
@@ -94,6 +97,46 @@ def _select(
     keep = np.isin(owner, clips)
     idx = np.flatnonzero(keep)
     return Units([units[i] for i in idx], owner[idx], data.objects[owner[idx]])
+
+
+def _training_units(
+    units: list[np.ndarray],
+    owner: np.ndarray,
+    data: AudioData,
+    clips: np.ndarray,
+    recipe: Recipe,
+    spec: FeatureSpec,
+    seed: int,
+) -> Units:
+    """The units of the training clips, plus ``recipe.noise_mix`` noisy copies of each.
+
+    The noise is the training clips' own ego-noise: the empty-bottle clips among ``clips``
+    (:data:`NOISE_CONTENT`), mixed by :func:`avgcli.audio.augment.mix_ego_noise`. A data set
+    without that content gets no copies (``len(feats)`` tells).
+    """
+    base = _select(units, owner, data, clips)
+    if recipe.noise_mix <= 0 or NOISE_CONTENT not in data.classes:
+        return base
+    noise = clips[data.objects[clips] == data.classes.index(NOISE_CONTENT)]
+    rng = np.random.default_rng(stable_seed(seed, "noise-mix"))
+    waves, source = mix_ego_noise(
+        data.waves,
+        data.actions,
+        clips,
+        noise,
+        NoiseMix(copies=recipe.noise_mix),
+        data.sample_rate,
+        rng,
+    )
+    if not waves:
+        return base
+    extra, seg_owner = FeatureExtractor(spec).clips(waves)
+    extra_owner = source[seg_owner]
+    return Units(
+        base.feats + extra,
+        np.concatenate([base.owner, extra_owner]),
+        np.concatenate([base.labels, data.objects[extra_owner]]),
+    )
 
 
 def bottle_accuracy(
@@ -369,6 +412,8 @@ def _card(name: str, recipe: Recipe, data: AudioData, metrics: dict[str, Any], d
         f"- Trained on data set `{ds.manifest.name}`, audio table sha256 `{data.data_hash}` "
         f"({len(data)} clips, {len(data.classes)} classes).",
         f"- Classes: {', '.join(data.classes)}.",
+        f"- Ego-noise augmentation: {metrics.get('noise_mix_units', 0)} noisy training units "
+        f"({recipe.noise_mix} per clip asked; noise from the `{NOISE_CONTENT}` clips).",
         f"- Validation bottle accuracy: {metrics['val_accuracy']:.3f}"
         + (f"; cross-validated: {metrics['cv_accuracy']:.3f}" if "cv_accuracy" in metrics else "")
         + ".",
@@ -406,7 +451,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         if cfg.folds:
             metrics.update(
                 _cross_validate(
-                    data, units, owner, recipe, seed, cfg, device, info, folder, progress
+                    data, units, owner, recipe, spec, seed, cfg, device, info, folder, progress
                 )
             )
         splits = data.splits
@@ -414,7 +459,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         if len(idx["train"]) == 0:
             raise UsageError("the audio table has no training clips; rebuild it with more takes")
         val_clips = idx["val"] if len(idx["val"]) else idx["train"]
-        train_u = _select(units, owner, data, idx["train"])
+        train_u = _training_units(units, owner, data, idx["train"], recipe, spec, seed)
         val_u = _select(units, owner, data, val_clips)
         norm = Normaliser.fit(train_u.feats)
         res = fit_ensemble(
@@ -438,6 +483,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                 "best_epoch": res.best_epoch,
                 "epochs_run": res.epochs_run,
                 "train_seconds": round(train_seconds, 3),
+                "noise_mix_units": len(train_u.feats) - int(np.isin(owner, idx["train"]).sum()),
                 "history": res.history,
             }
         )
@@ -485,6 +531,7 @@ def _cross_validate(
     units: list[np.ndarray],
     owner: np.ndarray,
     recipe: Recipe,
+    spec: FeatureSpec,
     seed: int,
     cfg: TrainAudioConfig,
     device: torch.device,
@@ -509,7 +556,8 @@ def _cross_validate(
         test = np.flatnonzero(folds == f)
         val = np.flatnonzero(folds == (f + 1) % k)
         train = np.flatnonzero((folds != f) & (folds != (f + 1) % k))
-        tr, va, te = (_select(units, owner, data, c) for c in (train, val, test))
+        tr = _training_units(units, owner, data, train, recipe, spec, stable_seed(seed, "fold", f))
+        va, te = (_select(units, owner, data, c) for c in (val, test))
         norm = Normaliser.fit(tr.feats)
         ck = folder / "folds" / f"{f}" / CHECKPOINT if info.is_main else None
         if ck is not None:
