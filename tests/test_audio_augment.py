@@ -86,7 +86,7 @@ def test_training_units_append_labelled_noisy_copies() -> None:
     spec = FeatureSpec(SR, MfccSettings(), NoiseGate(enabled=False), deltas=True)
     units, owner = FeatureExtractor(spec).clips(data.waves)
     clips = np.arange(8)
-    best = get_recipe("best")
+    best = get_recipe("best-gru")
     assert best.noise_mix == 2
     tr = _training_units(units, owner, data, clips, best, spec, seed=0)
     base = _select(units, owner, data, clips)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -16,7 +17,9 @@ from typer.testing import CliRunner
 from avgcli.audio.classifier import AudioClassifier
 from avgcli.audio.decision import decide
 from avgcli.cli.main import app
+from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
+from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
 from tests.test_audio_data import CLASSES, _json, _one_error_line, burst_clip, make_dataset
 
 runner = CliRunner()
@@ -73,18 +76,38 @@ def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
 
 
 def test_deterministic_for_a_seed_and_resume_continues(tiny: Dataset) -> None:
-    a = _train(tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "a")
-    b = _train(tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "b")
+    # best-gru trains at a constant rate, so a run may also be resumed for more epochs
+    args = ("--recipe", "best-gru", "--seed", "3")
+    a = _train(tiny.root, *args, "--epochs", "4", "--out", "a")
+    b = _train(tiny.root, *args, "--epochs", "4", "--out", "b")
     wa, wb = _weights(a["model_dir"]), _weights(b["model_dir"])
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    _train(tiny.root, "--recipe", "best", "--epochs", "2", "--seed", "3", "--out", "c")
-    c = _train(
-        tiny.root, "--recipe", "best", "--epochs", "4", "--seed", "3", "--out", "c", "--resume"
-    )
+    _train(tiny.root, *args, "--epochs", "2", "--out", "c")
+    c = _train(tiny.root, *args, "--epochs", "4", "--out", "c", "--resume")
     wc = _weights(c["model_dir"])
     assert all(torch.equal(wa[k], wc[k]) for k in wa)
     hist = json.loads((Path(c["model_dir"]) / "metrics.json").read_text())["history"]
     assert [h["epoch"] for h in hist if h.get("member", 0) == 0] == [0, 1, 2, 3]
+
+
+def test_interrupted_one_cycle_run_resumes_to_the_same_weights(tiny: Dataset) -> None:
+    """best: the one-cycle schedule's position travels in the checkpoint."""
+    cfg = TrainAudioConfig(tiny.root, recipe="best", epochs=4, seed=5, members=1, out="oc")
+    whole = run_train_audio(cfg)
+    wa = _weights(whole["model_dir"])
+
+    def stop_after_two(done: int, total: int, what: str) -> None:
+        if done == 2:
+            raise KeyboardInterrupt
+
+    cut = dataclasses.replace(cfg, out="oc-cut")
+    with pytest.raises(KeyboardInterrupt):
+        run_train_audio(cut, progress=stop_after_two)
+    with pytest.raises(UsageError, match="drop --resume"):  # another plan: refused
+        run_train_audio(dataclasses.replace(cut, epochs=6, resume=True))
+    again = run_train_audio(dataclasses.replace(cut, resume=True))
+    wc = _weights(again["model_dir"])
+    assert all(torch.equal(wa[k], wc[k]) for k in wa)
 
 
 def test_folds_and_windows(tiny: Dataset) -> None:

@@ -26,7 +26,7 @@ import torch
 
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
-from avgcli.audio.model import BiGRUClassifier, Ensemble, ModelConfig, build_model, pad_batch
+from avgcli.audio.model import ModelConfig, build_model, pad_batch
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 
@@ -39,7 +39,7 @@ CARD = "MODEL_CARD.md"
 
 @torch.no_grad()
 def unit_probabilities(
-    model: BiGRUClassifier | Ensemble,
+    model: torch.nn.Module,
     units: list[np.ndarray],
     norm: Normaliser,
     device: torch.device | str = "cpu",
@@ -76,7 +76,7 @@ def clip_probabilities(
 
 @dataclass
 class AudioClassifier:
-    model: BiGRUClassifier | Ensemble
+    model: torch.nn.Module  # BiGRUClassifier, SpecCNN or Ensemble
     spec: FeatureSpec
     norm: Normaliser
     classes: list[str]

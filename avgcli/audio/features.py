@@ -9,7 +9,9 @@ Two implementations of the same transform:
   (``tests/test_audio_features.py``).
 
 Both return ``(n_mfcc, n_frames)`` per clip with ``n_frames = 1 + n_samples // hop``
-(centred frames, zero padding, as librosa does). Window and hop are given in seconds in the
+(centred frames, zero padding, as librosa does). ``TorchMfcc(..., logmel=True)`` stops
+before the DCT and returns the log-mel spectrogram ``(n_mels, n_frames)`` in dB (the ``best``
+recipe's input). Window and hop are given in seconds in the
 manifest and turned into samples here: at 16 kHz, 30 ms = 480 samples, 15 ms = 240 samples.
 
 :func:`add_deltas` stacks first and second time derivatives (librosa's Savitzky-Golay
@@ -110,11 +112,16 @@ class TorchMfcc:
     """Batched MFCC in torch, numerically librosa's transform.
 
     Call with a batch ``(batch, n_samples)`` of equal-length clips (pad shorter ones and cut
-    the frames with :meth:`FrameGeometry.n_frames`); returns ``(batch, n_mfcc, n_frames)``.
+    the frames with :meth:`FrameGeometry.n_frames`); returns ``(batch, n_mfcc, n_frames)``,
+    or ``(batch, n_mels, n_frames)`` dB with ``logmel=True``.
     """
 
-    def __init__(self, settings: MfccSettings, sample_rate: int, device: str = "cpu") -> None:
+    def __init__(
+        self, settings: MfccSettings, sample_rate: int, device: str = "cpu", logmel: bool = False
+    ) -> None:
         self.settings = settings
+        #: True: stop before the DCT and return the log-mel ``(n_mels, n_frames)`` in dB
+        self.logmel = logmel
         self.sample_rate = sample_rate
         self.geometry = FrameGeometry.of(settings, sample_rate)
         g = self.geometry
@@ -165,6 +172,8 @@ class TorchMfcc:
         db = mel.clamp_(min=AMIN).log10_().mul_(10.0)  # power_to_db
         peak = db.amax(dim=(1, 2), keepdim=True)
         db = torch.maximum(db, peak - TOP_DB)  # librosa's per-clip top_db clamp
+        if self.logmel:
+            return db.transpose(1, 2)  # (B, n_mels, T)
         return torch.matmul(self.dct_t.T, db.transpose(1, 2))  # (B, n_mfcc, T)
 
     def clips(self, clips: list[np.ndarray], batch_size: int | None = None) -> list[np.ndarray]:
@@ -194,6 +203,19 @@ class TorchMfcc:
                 for row, i in enumerate(idx):
                     result[i] = feats[row, :, : g.n_frames(len(clips[i]))].copy()
         return result
+
+
+def add_floor_map(logmel: np.ndarray) -> np.ndarray:
+    """Stack a log-mel spectrogram with its height above each band's noise floor.
+
+    ``logmel`` is ``(n_mels, n_frames)`` in dB; returns ``(2 * n_mels, n_frames)``: the input,
+    then the input minus each band's median over the clip's frames (dB above the band's
+    typical level). Stationary noise sits near 0 in the second map whatever its level, so a
+    faint burst stands out there (a per-clip spectral-subtraction view, as in PCEN-style
+    front ends).
+    """
+    floor = np.median(logmel, axis=1, keepdims=True)
+    return np.concatenate([logmel, logmel - floor], axis=0).astype(np.float32)
 
 
 def add_deltas(feats: np.ndarray, width: int = 9) -> np.ndarray:

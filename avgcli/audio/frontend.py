@@ -6,8 +6,10 @@ evaluation and the closed loop compute exactly the same features:
 1. optional windows (``window_s``): a long recording is cut into windows of ``window_s``
    seconds with 50 % overlap; each window is a training example and a voter at test time.
    Clips shorter than one window stay whole.
-2. MFCC ``(n_mfcc, n_frames)`` with the manifest's settings (:class:`TorchMfcc`, batched).
-3. optional deltas: ``(3 * n_mfcc, n_frames)``.
+2. MFCC ``(n_mfcc, n_frames)`` with the manifest's settings (:class:`TorchMfcc`, batched),
+   or with ``kind="logmel"`` the log-mel spectrogram ``(n_mels, n_frames)`` in dB;
+3. optional deltas: ``(3 * n_mfcc, n_frames)``; for log-mel the optional ``floor`` map
+   (:func:`add_floor_map`): ``(2 * n_mels, n_frames)``.
 4. the noise gate drops the frames below the clip's threshold (:mod:`avgcli.audio.gate`).
 
 The output per unit is ``(n_kept_frames, n_features)``, time first, float32.
@@ -17,11 +19,11 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from avgcli.audio.features import FrameGeometry, TorchMfcc, add_deltas
+from avgcli.audio.features import FrameGeometry, TorchMfcc, add_deltas, add_floor_map
 from avgcli.audio.gate import gate_frames, noise_gate
 from avgcli.manifest.schema import MfccSettings, NoiseGate
 
@@ -37,9 +39,18 @@ class FeatureSpec:
     gate: NoiseGate
     deltas: bool = False
     window_s: float | None = None
+    kind: Literal["mfcc", "logmel"] = "mfcc"
+    floor: bool = False  # logmel: add the height-above-floor map
+
+    @property
+    def n_maps(self) -> int:
+        """Spectrogram maps side by side in a log-mel frame (1 for MFCC)."""
+        return 2 if self.kind == "logmel" and self.floor else 1
 
     @property
     def n_features(self) -> int:
+        if self.kind == "logmel":
+            return self.mfcc.n_mels * self.n_maps
         return self.mfcc.n_mfcc * (3 if self.deltas else 1)
 
     def to_json(self) -> dict[str, Any]:
@@ -50,6 +61,8 @@ class FeatureSpec:
             "gate": self.gate.model_dump(),
             "deltas": self.deltas,
             "window_s": self.window_s,
+            "kind": self.kind,
+            "floor": self.floor,
         }
 
     @classmethod
@@ -60,6 +73,8 @@ class FeatureSpec:
             gate=NoiseGate.model_validate(d["gate"]),
             deltas=bool(d["deltas"]),
             window_s=d.get("window_s"),
+            kind=d.get("kind", "mfcc"),
+            floor=bool(d.get("floor", False)),
         )
 
 
@@ -89,7 +104,7 @@ class FeatureExtractor:
 
     def __init__(self, spec: FeatureSpec) -> None:
         self.spec = spec
-        self.mfcc = TorchMfcc(spec.mfcc, spec.sample_rate)
+        self.mfcc = TorchMfcc(spec.mfcc, spec.sample_rate, logmel=spec.kind == "logmel")
         self.geometry: FrameGeometry = self.mfcc.geometry
         self.gate_warnings = 0
 
@@ -99,7 +114,9 @@ class FeatureExtractor:
         feats = self.mfcc.clips(segments)
         out: list[np.ndarray] = []
         for y, f in zip(segments, feats, strict=True):
-            if spec.deltas:
+            if spec.kind == "logmel" and spec.floor:
+                f = add_floor_map(f)
+            elif spec.deltas:
                 f = add_deltas(f)
             if spec.gate.enabled:
                 res = noise_gate(y, spec.sample_rate, spec.gate, hop=self.geometry.hop)

@@ -45,6 +45,10 @@ class ModelConfig:
     frontend_channels: int = 64
     pooling: Literal["last", "meanmax"] = "last"
     members: int = 1
+    #: ``bigru`` (this file) or ``cnn2d`` (:class:`avgcli.audio.cnn.SpecCNN`, ``best``)
+    arch: Literal["bigru", "cnn2d"] = "bigru"
+    n_maps: int = 1  # cnn2d: spectrogram maps side by side in a frame
+    channels: int = 16  # cnn2d: width of the first conv block
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -182,7 +186,7 @@ class Ensemble(nn.Module):
     """N classifiers; ``forward`` returns ``log(mean_i softmax_i)``, so a softmax of it is the
     members' mean posterior."""
 
-    def __init__(self, members: list[BiGRUClassifier]) -> None:
+    def __init__(self, members: list[nn.Module]) -> None:
         super().__init__()
         self.members = nn.ModuleList(members)
         self.cfg = members[0].cfg
@@ -192,11 +196,20 @@ class Ensemble(nn.Module):
         return torch.log(probs.mean(0).clamp(min=1e-12))
 
 
-def build_model(cfg: ModelConfig) -> BiGRUClassifier | Ensemble:
+def build_one(cfg: ModelConfig) -> nn.Module:
+    """One network of the architecture ``cfg.arch`` (never an ensemble)."""
+    if cfg.arch == "cnn2d":
+        from avgcli.audio.cnn import SpecCNN  # it imports ModelConfig from here
+
+        return SpecCNN(cfg)
+    return BiGRUClassifier(cfg)
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
     """The network a config describes (an :class:`Ensemble` when ``members > 1``)."""
     if cfg.members > 1:
-        return Ensemble([BiGRUClassifier(cfg) for _ in range(cfg.members)])
-    return BiGRUClassifier(cfg)
+        return Ensemble([build_one(cfg) for _ in range(cfg.members)])
+    return build_one(cfg)
 
 
 def pad_batch(

@@ -6,13 +6,18 @@ majority vote of its four action clips. What the paper leaves open (hidden size,
 epochs) takes common defaults: one layer of 64 units, Adam 1e-3, batches of 32, early
 stopping on the validation split.
 
-``best`` keeps the data and the splits and changes the method: MFCC + deltas over *all*
-frames (no gate: under loud ego-noise the gate throws away the quiet grain sounds that tell
-cicada slough and empty apart), a small CNN front end, mean+max pooling over time, dropout
-and weight decay, crop/gain/noise augmentation in feature space, two extra copies of every
-training clip with the arm's ego-noise (an empty-bottle recording of the same action) added
-(:mod:`avgcli.audio.augment`), an ensemble of three seeds (mean posterior), and posterior
-fusion (sum of log-probabilities) of the four clips.
+``best`` keeps the data and the splits and changes the method (chosen on the validation
+split; docs/audio.md): the log-mel spectrogram (64 bands) over *all* frames (no gate: under
+loud ego-noise the gate throws away the quiet sounds that tell cicada slough, alcohol and
+empty apart) plus a second map of each cell's height above its band's median (the noise
+floor), a small 2-D CNN (:mod:`avgcli.audio.cnn`) with mean+max pooling over time,
+spectrogram augmentation (time shift, band masking, gain), a one-cycle learning rate over 60
+epochs, an ensemble of three seeds (mean posterior), and posterior fusion (sum of
+log-probabilities) of the four clips.
+
+``best-gru`` is the earlier best recipe, kept for comparison: MFCC + deltas, a 1-D CNN front
+end before the Bi-GRU, feature-space augmentation, two copies of every training clip with the
+arm's ego-noise mixed in (:mod:`avgcli.audio.augment`), early stopping.
 """
 
 from __future__ import annotations
@@ -29,13 +34,18 @@ class Recipe:
     deltas: bool = False
     n_mfcc: int | None = None  # None: the manifest's MFCC settings
     n_mels: int | None = None
+    features: Literal["mfcc", "logmel"] = "mfcc"
+    floor: bool = False  # logmel: add the height-above-noise-floor map
     gate: bool = True
     hidden: int = 64
     layers: int = 1
     dropout: float = 0.0
+    model: Literal["bigru", "cnn2d"] = "bigru"
+    channels: int = 16  # cnn2d: width of the first conv block
     frontend: Literal["none", "cnn"] = "none"
     pooling: Literal["last", "meanmax"] = "last"
     lr: float = 1e-3
+    schedule: Literal["constant", "onecycle"] = "constant"
     weight_decay: float = 0.0
     batch_size: int = 32
     epochs: int = 40
@@ -54,6 +64,25 @@ RECIPES: dict[str, Recipe] = {
     "paper": Recipe(name="paper"),
     "best": Recipe(
         name="best",
+        features="logmel",
+        n_mels=64,
+        floor=True,
+        gate=False,
+        model="cnn2d",
+        channels=16,
+        dropout=0.3,
+        lr=2e-3,
+        schedule="onecycle",
+        weight_decay=1e-3,
+        epochs=60,
+        patience=60,  # no early stop: keep the best validation epoch of the whole cycle
+        label_smoothing=0.05,
+        augment=True,
+        decision="fusion",
+        members=3,
+    ),
+    "best-gru": Recipe(
+        name="best-gru",
         deltas=True,
         dropout=0.2,
         frontend="cnn",

@@ -39,7 +39,7 @@ from avgcli.audio.cache import cached_features
 from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser, quiet_warnings
-from avgcli.audio.model import BiGRUClassifier, Ensemble, ModelConfig, pad_batch
+from avgcli.audio.model import Ensemble, ModelConfig, build_one, pad_batch
 from avgcli.audio.recipes import Recipe, get_recipe
 from avgcli.audio.splits import assign_folds
 from avgcli.audio.table import AudioData, load_audio
@@ -74,7 +74,7 @@ class TrainAudioConfig:
 
 @dataclass
 class FitResult:
-    model: BiGRUClassifier | Ensemble
+    model: torch.nn.Module  # a BiGRUClassifier, SpecCNN or Ensemble
     best_epoch: int
     epochs_run: int
     best_val: float
@@ -177,8 +177,25 @@ def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return x
 
 
+def _augment_spectrogram(x: np.ndarray, rng: np.random.Generator, n_maps: int) -> np.ndarray:
+    """Augmentation of normalised log-mel frames ``(n_frames, n_maps * n_mels)``.
+
+    A circular time shift of up to 10 frames (150 ms at the paper's hop), one band mask of
+    0-7 mel bands on every map (set to the training mean, 0), and a random gain (a shift of
+    the whole first map, the dB spectrogram, by N(0, 0.3) standard deviations).
+    """
+    n_mels = x.shape[1] // n_maps
+    x = np.roll(x, int(rng.integers(-10, 11)), axis=0).copy()
+    f0 = int(rng.integers(0, max(1, n_mels - 8)))
+    width = int(rng.integers(0, 8))
+    for m in range(n_maps):
+        x[:, m * n_mels + f0 : m * n_mels + f0 + width] = 0.0
+    x[:, :n_mels] += np.float32(rng.normal(0.0, 0.3))
+    return x
+
+
 def _evaluate(
-    model: BiGRUClassifier | Ensemble,
+    model: torch.nn.Module,
     units: Units,
     norm: Normaliser,
     data: AudioData,
@@ -215,6 +232,7 @@ def fit(
 ) -> FitResult:
     """Train one model with early stopping on the validation bottles. See module docstring."""
     n_features = train.feats[0].shape[1]
+    n_maps = 2 if recipe.features == "logmel" and recipe.floor else 1
     cfg = ModelConfig(
         n_features=n_features,
         n_classes=len(data.classes),
@@ -223,16 +241,32 @@ def fit(
         dropout=recipe.dropout,
         frontend=recipe.frontend,
         pooling=recipe.pooling,
+        arch=recipe.model,
+        n_maps=n_maps,
+        channels=recipe.channels,
     )
     torch.manual_seed(stable_seed(seed, "init"))
-    model = BiGRUClassifier(cfg).to(device)
+    model = build_one(cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+    n = len(train.feats)
+    big = recipe.batch_size * info.world_size
+    sched = None
+    if recipe.schedule == "onecycle":  # warm up, then anneal over exactly the planned steps
+        steps = sum(1 for s in range(0, n, big) if min(big, n - s) >= info.world_size)
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=recipe.lr, total_steps=max(1, recipe.epochs * steps)
+        )
     start_epoch, best_val, best_loss, best_epoch, bad = 0, -1.0, float("inf"), -1, 0
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     history: list[dict[str, float]] = []
     if resume and checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location="cpu", weights_only=True)
-        same_recipe = {**ck.get("recipe", {}), "epochs": recipe.epochs} == recipe.to_json()
+        # A constant rate may continue for more epochs; a one-cycle schedule is planned for
+        # its epochs, so those must match too.
+        old = ck.get("recipe", {})
+        if sched is None:
+            old = {**old, "epochs": recipe.epochs}
+        same_recipe = old == recipe.to_json()
         if ck.get("model_config") != cfg.to_json() or not same_recipe:
             raise UsageError(
                 f"--resume: {checkpoint} was written by another recipe or data; "
@@ -240,6 +274,8 @@ def fit(
             )
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
+        if sched is not None:
+            sched.load_state_dict(ck["scheduler"])
         best_state = ck["best_state"]
         start_epoch = int(ck["epoch"]) + 1
         best_val, best_loss = float(ck["best_val"]), float(ck["best_loss"])
@@ -251,8 +287,6 @@ def fit(
 
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
     train_x = [norm(u) for u in train.feats]
-    n = len(train_x)
-    big = recipe.batch_size * info.world_size
     epoch = start_epoch - 1
     for epoch in range(start_epoch, recipe.epochs):
         if bad >= recipe.patience:
@@ -267,7 +301,12 @@ def fit(
             if len(batch) < info.world_size:
                 continue
             mine = batch[info.rank :: info.world_size]
-            seqs = [_augment(train_x[i], rng) if recipe.augment else train_x[i] for i in mine]
+            if not recipe.augment:
+                seqs = [train_x[i] for i in mine]
+            elif recipe.model == "cnn2d":
+                seqs = [_augment_spectrogram(train_x[i], rng, n_maps) for i in mine]
+            else:
+                seqs = [_augment(train_x[i], rng) for i in mine]
             x, lengths = pad_batch(seqs)
             y = torch.as_tensor(train.labels[mine], dtype=torch.int64, device=device)
             logits = net(x.to(device), lengths)
@@ -276,6 +315,8 @@ def fit(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
+            if sched is not None:
+                sched.step()
             total += loss.item() * len(mine)
             count += len(mine)
         acc, clip_acc, vloss = _evaluate(model, val, norm, data, val_clips, recipe.decision, device)
@@ -305,6 +346,7 @@ def fit(
                     {
                         "model": model.state_dict(),
                         "optimizer": opt.state_dict(),
+                        "scheduler": sched.state_dict() if sched is not None else {},
                         "best_state": best_state,
                         "epoch": epoch,
                         "best_val": best_val,
@@ -400,6 +442,8 @@ def _spec(ds: Dataset, recipe: Recipe, window: float | None) -> FeatureSpec:
         gate=gate,
         deltas=recipe.deltas,
         window_s=window,
+        kind=recipe.features,
+        floor=recipe.floor,
     )
 
 

@@ -1,0 +1,51 @@
+"""The best recipe's 2-D CNN and its log-mel + noise-floor input."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from avgcli.audio.cnn import SpecCNN
+from avgcli.audio.features import TorchMfcc, add_floor_map
+from avgcli.audio.frontend import FeatureExtractor, FeatureSpec
+from avgcli.audio.model import ModelConfig, build_model
+from avgcli.manifest.schema import MfccSettings, NoiseGate
+
+
+def test_floor_map_is_the_height_above_each_bands_median() -> None:
+    logmel = np.tile(np.linspace(-60, -20, 8)[:, None], (1, 50)).astype(np.float32)
+    logmel[3, 20] += 15.0  # one faint burst in band 3
+    out = add_floor_map(logmel)
+    assert out.shape == (16, 50) and np.array_equal(out[:8], logmel)
+    floor = out[8:]
+    assert floor[3, 20] == 15.0 and np.count_nonzero(floor) == 1  # the level is gone
+
+
+def test_logmel_features_have_two_maps_of_n_mels() -> None:
+    settings = MfccSettings(n_mels=64)
+    spec = FeatureSpec(16000, settings, NoiseGate(enabled=False), kind="logmel", floor=True)
+    assert spec.n_maps == 2 and spec.n_features == 128
+    y = np.random.default_rng(0).normal(0, 0.1, 8000).astype(np.float32)
+    (unit,), _ = FeatureExtractor(spec).clips([y])
+    assert unit.shape == (1 + 8000 // 240, 128)
+    db = TorchMfcc(settings, 16000, logmel=True).clips([y])[0]
+    assert np.allclose(unit[:, :64], db.T)
+    assert np.allclose(np.median(unit[:, 64:], axis=0), 0, atol=1e-5)
+    assert FeatureSpec.from_json(spec.to_json()) == spec
+
+
+def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored() -> None:
+    torch.manual_seed(0)
+    cfg = ModelConfig(n_features=2 * 16, n_classes=5, arch="cnn2d", n_maps=2, channels=4)
+    net = SpecCNN(cfg).eval()
+    x = torch.randn(3, 30, 32)
+    lengths = torch.tensor([30, 17, 5])
+    with torch.no_grad():
+        a = net(x, lengths)
+        junk = x.clone()
+        for i, n in enumerate(lengths.tolist()):
+            junk[i, n:] = 100.0
+        b = net(junk, lengths)
+    assert a.shape == (3, 5) and torch.equal(a, b)
+    ens = build_model(ModelConfig(**{**cfg.to_json(), "members": 2}))
+    assert len(ens.members) == 2 and isinstance(ens.members[0], SpecCNN)
