@@ -25,7 +25,12 @@ from avgcli.cli.common import (
 def command(
     dataset: DatasetOpt = Path("datasets/paper"),
     recipe: Annotated[
-        str, typer.Option("--recipe", help="paper (the paper's method) or best (ours).")
+        str,
+        typer.Option(
+            "--recipe",
+            help="paper (the paper's method), best (ours: a log-mel CNN) or best-gru "
+            "(our earlier Bi-GRU recipe).",
+        ),
     ] = "best",
     epochs: Annotated[
         int | None, typer.Option("--epochs", help="Maximum epochs (default: the recipe's).")
