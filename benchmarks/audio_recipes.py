@@ -1,0 +1,138 @@
+"""Recipe variants side by side: one network per (variant, seed), validation and test accuracy.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/audio_recipes.py --dataset D \
+        --variant best --variant best-gru --variant best-gru:noise_mix=0 --seeds 0 1 2
+
+A variant is a recipe name with optional overrides, ``name:field=value,field=value`` (any
+:class:`avgcli.audio.recipes.Recipe` field). Every run trains *one* network (``members=1``)
+on D's train split, with early stopping on its validation split exactly as ``avg
+train-audio`` does, and scores it on the validation and test splits: bottle accuracy (the
+recipe's decision over the four clips) and clip accuracy. Only the feature cache is written to D.
+
+Single networks move by several points between seeds on 48-bottle splits, so compare the
+means over seeds (and the clip accuracy, which has four times the samples). Prints a
+Markdown table; ``--json`` writes the rows too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def parse_variant(text: str) -> Any:
+    """``best-gru:noise_mix=0,epochs=20`` -> that Recipe (members forced to 1)."""
+    from avgcli.audio.recipes import get_recipe
+
+    name, _, overrides = text.partition(":")
+    recipe = get_recipe(name, members=1)
+    fields = {f.name: f for f in dataclasses.fields(recipe)}
+    changes: dict[str, Any] = {}
+    for item in filter(None, overrides.split(",")):
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"error: {key!r} is not a Recipe field ({', '.join(fields)})")
+        old = getattr(recipe, key)
+        if isinstance(old, bool):
+            changes[key] = value.lower() in ("1", "true", "yes")
+        elif isinstance(old, int | float) and old is not None:
+            changes[key] = type(old)(value)
+        else:
+            changes[key] = value
+    return dataclasses.replace(recipe, **changes)
+
+
+def run_one(ds_root: Path, recipe: Any, seed: int) -> dict[str, Any]:
+    import torch
+
+    from avgcli import distributed as dist_utils
+    from avgcli.audio.cache import cached_features
+    from avgcli.audio.classifier import clip_probabilities, unit_probabilities
+    from avgcli.audio.frontend import Normaliser, quiet_warnings
+    from avgcli.audio.table import load_audio
+    from avgcli.manifest.io import Dataset
+    from avgcli.pipeline.train_audio import (
+        _select,
+        _spec,
+        _training_units,
+        bottle_accuracy,
+        fit,
+    )
+
+    quiet_warnings()
+    ds = Dataset.open(ds_root)
+    data = load_audio(ds)
+    spec = _spec(ds, recipe, None)
+    units, owner, _ = cached_features(ds.root, data.data_hash, spec, data.waves)
+    idx = {s: np.flatnonzero(data.splits == s) for s in ("train", "val", "test")}
+    t0 = time.perf_counter()
+    train = _training_units(units, owner, data, idx["train"], recipe, spec, seed)
+    val = _select(units, owner, data, idx["val"])
+    norm = Normaliser.fit(train.feats)
+    info = dist_utils.init("cpu")
+    device = torch.device("cpu")
+    res = fit(train, val, idx["val"], data, norm, recipe, seed, device, info)
+    row: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 1)}
+    for split in ("val", "test"):
+        u = _select(units, owner, data, idx[split])
+        probs = unit_probabilities(res.model, u.feats, norm, device)
+        local = {c: i for i, c in enumerate(idx[split].tolist())}
+        rows = np.array([local[o] for o in u.owner.tolist()], dtype=np.int64)
+        per_clip = clip_probabilities(probs, rows, len(idx[split]), recipe.decision)
+        bottle, clip = bottle_accuracy(per_clip, idx[split], data, recipe.decision)
+        row[f"{split}_bottle"], row[f"{split}_clip"] = bottle, clip
+    row["best_epoch"] = res.best_epoch
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dataset", type=Path, required=True)
+    ap.add_argument("--variant", action="append", required=True)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    rows = []
+    for text in args.variant:
+        recipe = parse_variant(text)
+        for seed in args.seeds:
+            row = {"variant": text, "seed": seed, **run_one(args.dataset, recipe, seed)}
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)
+    print("| variant | seed | val bottles | val clips | test bottles | test clips | epoch | s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| `{r['variant']}` | {r['seed']} | {100 * r['val_bottle']:.1f} | "
+            f"{100 * r['val_clip']:.1f} | {100 * r['test_bottle']:.1f} | "
+            f"{100 * r['test_clip']:.1f} | {r['best_epoch']} | {r['seconds']:.0f} |"
+        )
+    for text in args.variant:
+        mine = [r for r in rows if r["variant"] == text]
+        mean = {k: 100 * float(np.mean([r[k] for r in mine])) for k in
+                ("val_bottle", "val_clip", "test_bottle", "test_clip")}
+        print(
+            f"| **`{text}` mean** | {len(mine)} seeds | {mean['val_bottle']:.1f} | "
+            f"{mean['val_clip']:.1f} | {mean['test_bottle']:.1f} | {mean['test_clip']:.1f} | | |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
