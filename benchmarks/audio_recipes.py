@@ -58,17 +58,10 @@ def run_one(ds_root: Path, recipe: Any, seed: int) -> dict[str, Any]:
 
     from avgcli import distributed as dist_utils
     from avgcli.audio.cache import cached_features
-    from avgcli.audio.classifier import clip_probabilities, unit_probabilities
     from avgcli.audio.frontend import Normaliser, quiet_warnings
     from avgcli.audio.table import load_audio
     from avgcli.manifest.io import Dataset
-    from avgcli.pipeline.train_audio import (
-        _select,
-        _spec,
-        _training_units,
-        bottle_accuracy,
-        fit,
-    )
+    from avgcli.pipeline.train_audio import _evaluate, _select, _spec, _training_units, fit
 
     quiet_warnings()
     ds = Dataset.open(ds_root)
@@ -85,12 +78,10 @@ def run_one(ds_root: Path, recipe: Any, seed: int) -> dict[str, Any]:
     res = fit(train, val, idx["val"], data, norm, recipe, seed, device, info)
     row: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 1)}
     for split in ("val", "test"):
-        u = _select(units, owner, data, idx[split])
-        probs = unit_probabilities(res.model, u.feats, norm, device)
-        local = {c: i for i, c in enumerate(idx[split].tolist())}
-        rows = np.array([local[o] for o in u.owner.tolist()], dtype=np.int64)
-        per_clip = clip_probabilities(probs, rows, len(idx[split]), recipe.decision)
-        bottle, clip = bottle_accuracy(per_clip, idx[split], data, recipe.decision)
+        units_s = _select(units, owner, data, idx[split])
+        bottle, clip, _ = _evaluate(
+            res.model, units_s, norm, data, idx[split], recipe.decision, device
+        )
         row[f"{split}_bottle"], row[f"{split}_clip"] = bottle, clip
     row["best_epoch"] = res.best_epoch
     return row
