@@ -1,8 +1,11 @@
 """``avg train-audio``: train the sound classifier on the audio table.
 
 Flow: decode ``tables/audio.parquet`` -> features (cached by table hash + feature settings)
--> normalisation from the training split -> :class:`BiGRUClassifier` trained with Adam on
-the training split, early stopping on the validation split's bottle accuracy -> model folder
+(+ for ``best-gru`` noisy copies of the training clips, :mod:`avgcli.audio.augment`)
+-> normalisation from the training split -> the recipe's network (:class:`BiGRUClassifier`,
+or :class:`avgcli.audio.cnn.SpecCNN` for ``best``) trained with Adam(W) on the training
+split, at a constant rate with early stopping, or over a one-cycle schedule keeping the best
+epoch, on the validation split's bottle accuracy -> model folder
 ``models/audio-<recipe>-<seed>`` registered in ``manifest.models`` and made active.
 
 * ``--folds K``: K-fold cross-validation grouped by take (fold k tests, fold k+1 validates,
@@ -456,15 +459,18 @@ def _card(name: str, recipe: Recipe, data: AudioData, metrics: dict[str, Any], d
         f"- Trained on data set `{ds.manifest.name}`, audio table sha256 `{data.data_hash}` "
         f"({len(data)} clips, {len(data.classes)} classes).",
         f"- Classes: {', '.join(data.classes)}.",
-        f"- Ego-noise augmentation: {metrics.get('noise_mix_units', 0)} noisy training units "
-        f"({recipe.noise_mix} per clip asked; noise from the `{NOISE_CONTENT}` clips).",
         f"- Validation bottle accuracy: {metrics['val_accuracy']:.3f}"
         + (f"; cross-validated: {metrics['cv_accuracy']:.3f}" if "cv_accuracy" in metrics else "")
         + ".",
         "- Weights: `weights.pt` (a state_dict; load with `torch.load(..., weights_only=True)`).",
         "- Load: `AudioClassifier.load(folder)` in `avgcli.audio.classifier`.",
-        "",
     ]
+    if recipe.noise_mix > 0:
+        lines.append(
+            f"- Ego-noise augmentation: {metrics.get('noise_mix_units', 0)} noisy training units "
+            f"({recipe.noise_mix} per clip asked; noise from the `{NOISE_CONTENT}` clips)."
+        )
+    lines.append("")
     return "\n".join(lines)
 
 
