@@ -30,6 +30,11 @@ from avgcli.manifest.schema import MfccSettings, NoiseGate
 FEATURE_VERSION = 1
 
 
+def n_maps(kind: str, floor: bool) -> int:
+    """Maps per frame: 2 for log-mel with the noise-floor map, else 1."""
+    return 2 if kind == "logmel" and floor else 1
+
+
 @dataclass(frozen=True)
 class FeatureSpec:
     """Everything that determines the features (part of the cache key and the model)."""
@@ -45,7 +50,7 @@ class FeatureSpec:
     @property
     def n_maps(self) -> int:
         """Spectrogram maps side by side in a log-mel frame (1 for MFCC)."""
-        return 2 if self.kind == "logmel" and self.floor else 1
+        return n_maps(self.kind, self.floor)
 
     @property
     def n_features(self) -> int:

@@ -41,7 +41,13 @@ from avgcli.audio.augment import NoiseMix, mix_ego_noise
 from avgcli.audio.cache import cached_features
 from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
 from avgcli.audio.decision import decide
-from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser, quiet_warnings
+from avgcli.audio.frontend import (
+    FeatureExtractor,
+    FeatureSpec,
+    Normaliser,
+    n_maps,
+    quiet_warnings,
+)
 from avgcli.audio.model import Ensemble, ModelConfig, build_one, pad_batch
 from avgcli.audio.recipes import Recipe, get_recipe
 from avgcli.audio.splits import assign_folds
@@ -180,18 +186,18 @@ def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return x
 
 
-def _augment_spectrogram(x: np.ndarray, rng: np.random.Generator, n_maps: int) -> np.ndarray:
-    """Augmentation of normalised log-mel frames ``(n_frames, n_maps * n_mels)``.
+def _augment_spectrogram(x: np.ndarray, rng: np.random.Generator, maps: int) -> np.ndarray:
+    """Augmentation of normalised log-mel frames ``(n_frames, maps * n_mels)``.
 
     A circular time shift of up to 10 frames (150 ms at the paper's hop), one band mask of
     0-7 mel bands on every map (set to the training mean, 0), and a random gain (a shift of
     the whole first map, the dB spectrogram, by N(0, 0.3) standard deviations).
     """
-    n_mels = x.shape[1] // n_maps
+    n_mels = x.shape[1] // maps
     x = np.roll(x, int(rng.integers(-10, 11)), axis=0).copy()
     f0 = int(rng.integers(0, max(1, n_mels - 8)))
     width = int(rng.integers(0, 8))
-    for m in range(n_maps):
+    for m in range(maps):
         x[:, m * n_mels + f0 : m * n_mels + f0 + width] = 0.0
     x[:, :n_mels] += np.float32(rng.normal(0.0, 0.3))
     return x
@@ -235,7 +241,7 @@ def fit(
 ) -> FitResult:
     """Train one model with early stopping on the validation bottles. See module docstring."""
     n_features = train.feats[0].shape[1]
-    n_maps = 2 if recipe.features == "logmel" and recipe.floor else 1
+    maps = n_maps(recipe.features, recipe.floor)
     cfg = ModelConfig(
         n_features=n_features,
         n_classes=len(data.classes),
@@ -245,7 +251,7 @@ def fit(
         frontend=recipe.frontend,
         pooling=recipe.pooling,
         arch=recipe.model,
-        n_maps=n_maps,
+        n_maps=maps,
         channels=recipe.channels,
     )
     torch.manual_seed(stable_seed(seed, "init"))
@@ -307,7 +313,7 @@ def fit(
             if not recipe.augment:
                 seqs = [train_x[i] for i in mine]
             elif recipe.model == "cnn2d":
-                seqs = [_augment_spectrogram(train_x[i], rng, n_maps) for i in mine]
+                seqs = [_augment_spectrogram(train_x[i], rng, maps) for i in mine]
             else:
                 seqs = [_augment(train_x[i], rng) for i in mine]
             x, lengths = pad_batch(seqs)
