@@ -46,8 +46,10 @@ def parse_variant(text: str) -> Any:
         old = getattr(recipe, key)
         if isinstance(old, bool):
             changes[key] = value.lower() in ("1", "true", "yes")
-        elif isinstance(old, int | float) and old is not None:
+        elif isinstance(old, int | float):
             changes[key] = type(old)(value)
+        elif old is None:  # an optional number (n_mfcc, n_mels): "none" keeps the manifest's
+            changes[key] = None if value.lower() == "none" else int(value)
         else:
             changes[key] = value
     return dataclasses.replace(recipe, **changes)
