@@ -2,9 +2,10 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sim_cell_snr.py [--preset lab] [--bottles 8]
 
-For each content and action, synthesises ``--bottles`` takes (fill 0.2-0.8) the way
-:func:`avgcli.drivers.sim.sound.synthesize_take` does, but keeps the contents at the
-microphone and the scaled ego-noise apart, and prints per content x action:
+For each content and action, synthesises ``--bottles`` takes (fill 0.2-0.8) with
+:func:`avgcli.drivers.sim.sound.synthesize_parts` (the takes of ``synthesize_take``, the
+contents at the microphone and the scaled ego-noise kept apart), and prints per content x
+action:
 
 * the clip SNR, ``10 log10(Σ x² / Σ n²)`` in dB (mean over the takes);
 * the share of spectrogram cells (STFT 512 / hop 256, Hann) where the contents are louder
@@ -29,25 +30,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 FS = 16000
 
 
-def parts(content: str, action: str, fill: float, seed: int, preset_name: str) -> tuple:
-    """(contents at the microphone, scaled ego-noise), each ``(n_samples,)`` float64."""
-    from avgcli.drivers.sim import sound as S
-    from avgcli.drivers.sim.egonoise import ego_noise, nominal_noise_rms
-    from avgcli.drivers.sim.materials import CONTENTS
-    from avgcli.drivers.sim.motion import motion_profile
+def parts(content: str, action: str, fill: float, seed: int, preset: str) -> tuple:
+    """(contents at the microphone, scaled ego-noise) of one take, each ``(n_samples,)``."""
+    from avgcli.drivers.sim.sound import synthesize_parts
 
-    preset = S.PRESETS[preset_name]
-    rng = np.random.default_rng(seed)
-    model = CONTENTS[content]
-    var = S.draw_variation(model, preset, np.random.default_rng(seed + 1000), rng)
-    prof = motion_profile(action, 2.0, 3.14, 8.0, FS, rng, timing_jitter=preset.timing_jitter)
-    x = S._microphone(S.content_sound(model, prof, fill, var, preset, rng), var, preset, rng, FS)
-    noise = ego_noise(
-        prof, FS, rng, motor_level=preset.motor_level, background_level=preset.background_level
+    p = synthesize_parts(
+        content, action, fill, duration_s=2.0, sample_rate=FS, preset=preset,
+        rng=np.random.default_rng(seed),
     )
-    snr = preset.snr_db + var.snr_offset_db
-    scale = S.REFERENCE_RMS / nominal_noise_rms(FS, preset.motor_level, preset.background_level)
-    return x, noise * scale * 10.0 ** (-snr / 20.0)
+    if p.noise is None:
+        raise SystemExit(f"error: preset {preset!r} has no ego-noise; pick one that has")
+    return p.contents, p.noise
 
 
 def power_spectrogram(y: np.ndarray) -> np.ndarray:

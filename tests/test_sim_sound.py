@@ -355,3 +355,18 @@ def test_resonator_bank_equals_the_sum_of_its_resonators() -> None:
     bank = sound.resonator_bank(x, freqs, radii, gains, FS)
     ref = sum(g * resonator(x, f, r, FS) for f, r, g in zip(freqs, radii, gains, strict=True))
     np.testing.assert_allclose(bank, ref, rtol=1e-7, atol=1e-9)
+
+
+def test_parts_are_the_take_before_its_gain() -> None:
+    from avgcli.drivers.sim.sound import OUTPUT_GAIN, synthesize_parts
+
+    kw = dict(duration_s=1.0, sample_rate=FS, preset="lab")
+    p = synthesize_parts("alcohol", "shake", 0.5, rng=np.random.default_rng(4), **kw)
+    take = synthesize_take("alcohol", "shake", 0.5, rng=np.random.default_rng(4), **kw)
+    assert p.noise is not None and p.contents.shape == p.noise.shape == take.shape
+    mixed = (p.contents + p.noise) * OUTPUT_GAIN * p.mic_gain
+    assert np.max(np.abs(take - mixed)) < 1e-3  # only the mic's self-noise (-75 dBFS) apart
+    assert np.sqrt(np.mean(p.noise**2)) > np.sqrt(np.mean(p.contents**2))  # alcohol is quiet
+    clean = synthesize_parts("pill", "yaw", 0.5, rng=np.random.default_rng(4), **{
+        **kw, "preset": "clean"})
+    assert clean.noise is None

@@ -8,7 +8,7 @@ lengths ``lengths: (batch,)``, and leaves as logits ``(batch, n_classes)``. The 
 that band's noise floor; :func:`avgcli.audio.frontend.add_floor_map`).
 
 Why a 2-D CNN: under the lab's ego-noise the quiet contents (alcohol's bubbles, the cicada
-slough's rustle) leave only sparse time-frequency cells above the noise (2-9 % of the cells in
+slough's rustle) leave only sparse time-frequency cells above the noise (2-6 % of the cells in
 the simulator at −2 dB). A 3 × 3 convolution over (frequency, time) sees such a cell and its
 neighbours in both directions; MFCCs spread a narrow-band burst over all coefficients.
 

@@ -866,6 +866,54 @@ def synthesize_take(
         On an unknown content, action or preset, a fill outside [0, 1] or a
         non-positive duration, sample rate, velocity or acceleration.
     """
+    parts = synthesize_parts(
+        content, action, fill, duration_s=duration_s, sample_rate=sample_rate,
+        angular_velocity=angular_velocity, angular_acceleration=angular_acceleration,
+        preset=preset, rng=rng, bottle_seed=bottle_seed,
+    )
+    y = parts.contents if parts.noise is None else parts.contents + parts.noise
+    # 6. Fixed recording gain with the take's jitter; the mic's own noise; peak safety.
+    preset = parts.preset
+    n = len(y)
+    y = y * (OUTPUT_GAIN * 10.0 ** (preset.output_gain_db / 20.0) * parts.mic_gain)
+    y += 10.0 ** (preset.mic_noise_dbfs / 20.0) * white_noise(rng, n)
+    peak = float(np.max(np.abs(y))) if n else 0.0
+    if peak > PEAK_CEILING:
+        y *= PEAK_CEILING / peak
+    return y.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class TakeParts:
+    """A take before the recording gain: what :func:`synthesize_take` adds up.
+
+    ``contents`` and ``noise`` are ``(n_samples,)`` float64 at the microphone, at the level
+    where they are mixed (``noise`` already scaled to the take's SNR; None without ego-noise);
+    ``mic_gain`` is the take's linear recording-gain jitter.
+    """
+
+    contents: np.ndarray
+    noise: np.ndarray | None
+    mic_gain: float
+    preset: SoundPreset
+
+
+def synthesize_parts(
+    content: str,
+    action: str,
+    fill: float,
+    *,
+    duration_s: float,
+    sample_rate: int,
+    angular_velocity: float = 3.14,
+    angular_acceleration: float = 8.0,
+    preset: SoundPreset | str = "lab",
+    rng: np.random.Generator,
+    bottle_seed: int | None = None,
+) -> TakeParts:
+    """Steps 1-5 of :func:`synthesize_take` (same parameters, same draws from ``rng``), with the
+    contents and the ego-noise kept apart: for measuring how far a content rises above the
+    noise (``benchmarks/sim_cell_snr.py``)."""
     if content not in CONTENTS:
         raise ValueError(f"unknown content {content!r}; choose one of {', '.join(CONTENTS)}")
     if isinstance(preset, str):
@@ -887,14 +935,13 @@ def synthesize_take(
         action, duration_s, angular_velocity, angular_acceleration, fs, rng,
         timing_jitter=preset.timing_jitter,
     )
-    n = profile.n_samples
     # 3. The contents' sound, 4. through the microphone.
     x = content_sound(model, profile, fill, variation, preset, rng)
     x = _microphone(x, variation, preset, rng, fs)
     snr_db = preset.snr_db + variation.snr_offset_db
     mic_gain = 10.0 ** (variation.mic_gain_db / 20.0)
     # 5. Ego-noise and background at the take's SNR.
-    y = x
+    scaled = None
     if preset.ego_noise and (preset.motor_level > 0 or preset.background_level > 0):
         noise = ego_noise(
             profile, fs, rng,
@@ -906,11 +953,5 @@ def synthesize_take(
             noise_rms = nominal_noise_rms(fs, preset.motor_level, preset.background_level)
         else:
             noise_rms = max(_rms(noise), 1e-12)
-        y = x + noise * (reference / noise_rms) * 10.0 ** (-snr_db / 20.0)
-    # 6. Fixed recording gain with the take's jitter; the mic's own noise; peak safety.
-    y = y * (OUTPUT_GAIN * 10.0 ** (preset.output_gain_db / 20.0) * mic_gain)
-    y += 10.0 ** (preset.mic_noise_dbfs / 20.0) * white_noise(rng, n)
-    peak = float(np.max(np.abs(y))) if n else 0.0
-    if peak > PEAK_CEILING:
-        y *= PEAK_CEILING / peak
-    return y.astype(np.float32)
+        scaled = noise * (reference / noise_rms) * 10.0 ** (-snr_db / 20.0)
+    return TakeParts(x, scaled, mic_gain, preset)
