@@ -170,7 +170,7 @@ def bottle_accuracy(
 
 # -- training ------------------------------------------------------------------------------
 def _augment(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Feature-space augmentation on normalised frames ``(n_frames, n_features)``.
+    """Feature-space augmentation on normalised MFCC frames ``(n_frames, n_features)``.
 
     A random contiguous crop (70-100 % of the frames), a random gain (a shift of the
     energy coefficient c0), a little frame noise.
@@ -312,7 +312,7 @@ def fit(
             mine = batch[info.rank :: info.world_size]
             if not recipe.augment:
                 seqs = [train_x[i] for i in mine]
-            elif recipe.model == "cnn2d":
+            elif recipe.features == "logmel":  # the augmentation acts on the features
                 seqs = [_augment_spectrogram(train_x[i], rng, maps) for i in mine]
             else:
                 seqs = [_augment(train_x[i], rng) for i in mine]
