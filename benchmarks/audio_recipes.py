@@ -58,31 +58,28 @@ def parse_variant(text: str) -> Any:
 def run_one(ds_root: Path, recipe: Any, seed: int) -> dict[str, Any]:
     import torch
 
-    from avgcli import distributed as dist_utils
     from avgcli.audio.cache import cached_features
-    from avgcli.audio.frontend import Normaliser, quiet_warnings
+    from avgcli.audio.frontend import quiet_warnings
     from avgcli.audio.table import load_audio
+    from avgcli.audio.training import evaluate, fit, prepare_fit, select_units
     from avgcli.manifest.io import Dataset
-    from avgcli.pipeline.train_audio import _evaluate, _select, _spec, _training_units, fit
+    from avgcli.pipeline.train_audio import feature_spec
 
     quiet_warnings()
     ds = Dataset.open(ds_root)
     data = load_audio(ds)
-    spec = _spec(ds, recipe, None)
+    spec = feature_spec(ds, recipe, None)
     units, owner, _ = cached_features(ds.root, data.data_hash, spec, data.waves)
     idx = {s: np.flatnonzero(data.splits == s) for s in ("train", "val", "test")}
     t0 = time.perf_counter()
-    train = _training_units(units, owner, data, idx["train"], recipe, spec, seed)
-    val = _select(units, owner, data, idx["val"])
-    norm = Normaliser.fit(train.feats)
-    info = dist_utils.init("cpu")
+    job = prepare_fit(units, owner, data, recipe, spec, seed, idx["train"], idx["val"])
     device = torch.device("cpu")
-    res = fit(train, val, idx["val"], data, norm, recipe, seed, device, info)
+    res = fit(job)
     row: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 1)}
     for split in ("val", "test"):
-        units_s = _select(units, owner, data, idx[split])
-        bottle, clip, _ = _evaluate(
-            res.model, units_s, norm, data, idx[split], recipe.decision, device
+        units_s = select_units(units, owner, data, idx[split])
+        bottle, clip, _ = evaluate(
+            res.model, units_s, job.norm, data, idx[split], recipe.decision, device
         )
         row[f"{split}_bottle"], row[f"{split}_clip"] = bottle, clip
     row["best_epoch"] = res.best_epoch

@@ -10,8 +10,9 @@ from avgcli.audio.augment import NoiseMix, mix_ego_noise
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec
 from avgcli.audio.recipes import get_recipe
 from avgcli.audio.table import AudioData
+from avgcli.audio.training import select_units as _select
+from avgcli.audio.training import training_units as _training_units
 from avgcli.manifest.schema import MfccSettings, NoiseGate
-from avgcli.pipeline.train_audio import _select, _training_units
 
 SR = 16000
 

@@ -8,7 +8,8 @@ import torch
 from avgcli.audio.cnn import SpecCNN
 from avgcli.audio.features import TorchMfcc, add_floor_map
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec
-from avgcli.audio.model import ModelConfig, build_model
+from avgcli.audio.netconfig import ModelConfig
+from avgcli.audio.networks import build_model
 from avgcli.manifest.schema import MfccSettings, NoiseGate
 
 

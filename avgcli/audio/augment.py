@@ -88,3 +88,38 @@ def mix_ego_noise(
             out.append((y + g * np.roll(n, shift)).astype(np.float32))
             owner.append(c)
     return out, np.asarray(owner, dtype=np.int64)
+
+
+# -- feature-space augmentation of normalised units (one per training step) ----------------
+def augment_mfcc(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Feature-space augmentation on normalised MFCC frames ``(n_frames, n_features)``.
+
+    A random contiguous crop (70-100 % of the frames), a random gain (a shift of the
+    energy coefficient c0), a little frame noise.
+    """
+    n = len(x)
+    if n > 8:
+        keep = int(rng.integers(int(0.7 * n), n + 1))
+        start = int(rng.integers(0, n - keep + 1))
+        x = x[start : start + keep]
+    x = x.copy()
+    x[:, 0] += rng.normal(0.0, 0.3)
+    x += rng.normal(0.0, 0.05, size=x.shape).astype(np.float32)
+    return x
+
+
+def augment_spectrogram(x: np.ndarray, rng: np.random.Generator, maps: int) -> np.ndarray:
+    """Augmentation of normalised log-mel frames ``(n_frames, maps * n_mels)``.
+
+    A circular time shift of up to 10 frames (150 ms at the paper's hop), one band mask of
+    0-7 mel bands on every map (set to the training mean, 0), and a random gain (a shift of
+    the whole first map, the dB spectrogram, by N(0, 0.3) standard deviations).
+    """
+    n_mels = x.shape[1] // maps
+    x = np.roll(x, int(rng.integers(-10, 11)), axis=0).copy()
+    f0 = int(rng.integers(0, max(1, n_mels - 8)))
+    width = int(rng.integers(0, 8))
+    for m in range(maps):
+        x[:, m * n_mels + f0 : m * n_mels + f0 + width] = 0.0
+    x[:, :n_mels] += np.float32(rng.normal(0.0, 0.3))
+    return x

@@ -26,7 +26,8 @@ import torch
 
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
-from avgcli.audio.model import ModelConfig, build_model, pad_batch
+from avgcli.audio.netconfig import ModelConfig
+from avgcli.audio.networks import build_model, pad_batch
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from avgcli.audio.model import ModelConfig
+from avgcli.audio.netconfig import ModelConfig
 
 
 def _conv(c_in: int, c_out: int, stride: tuple[int, int] = (1, 1)) -> list[nn.Module]:

@@ -25,7 +25,7 @@ import soundfile as sf
 
 from avgcli import __version__
 from avgcli.errors import UsageError
-from avgcli.fsio import atomic_write_bytes, atomic_write_json
+from avgcli.manifest.files import reindex, write_take
 from avgcli.manifest.io import MANIFEST_NAME, Dataset, save_manifest
 from avgcli.manifest.schema import Action, Content, DriverSettings, Manifest, Provenance
 
@@ -223,28 +223,21 @@ def import_audio(
             from avgcli.errors import unknown
 
             raise unknown("action", it.action, m.action_names, f"file {it.rel} (--action)")
-    from avgcli.pipeline.record import _flac_bytes, audio_paths, reindex
-
     for it in items:
-        flac, sidecar = audio_paths(ds.root, it.object, it.action, it.take)
         peak = max(1.0, float(np.abs(it.samples).max()))  # FLAC is fixed point: no clipping
-        atomic_write_bytes(flac, _flac_bytes(it.samples / peak, target_sr))
-        atomic_write_json(
-            sidecar,
+        write_take(
+            ds,
+            it.object,
+            it.action,
+            it.take,
+            it.samples / peak,
+            target_sr,
             {
-                "id": f"audio/{it.object}/{it.action}/{it.take:04d}",
-                "kind": "audio",
-                "object": it.object,
-                "action": it.action,
-                "take": it.take,
                 "fill": None,
                 "seed": None,
                 "driver": "import",
-                "sample_rate": target_sr,
-                "duration_s": round(len(it.samples) / target_sr, 6),
                 "source": str(it.src.resolve()),
                 **it.info,
-                "avg_version": __version__,
             },
         )
     with ds.transaction():

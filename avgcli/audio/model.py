@@ -24,38 +24,13 @@ Options used by the ``best`` recipe (all off in ``paper``):
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-
-@dataclass
-class ModelConfig:
-    """Shape of the classifier. Stored in the model folder as ``config.json["model"]``."""
-
-    n_features: int
-    n_classes: int
-    hidden: int = 64
-    layers: int = 1
-    dropout: float = 0.0
-    frontend: Literal["none", "cnn"] = "none"
-    frontend_channels: int = 64
-    pooling: Literal["last", "meanmax"] = "last"
-    members: int = 1
-    #: ``bigru`` (this file) or ``cnn2d`` (:class:`avgcli.audio.cnn.SpecCNN`, ``best``)
-    arch: Literal["bigru", "cnn2d"] = "bigru"
-    n_maps: int = 1  # cnn2d: spectrogram maps side by side in a frame
-    channels: int = 16  # cnn2d: width of the first conv block
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> ModelConfig:
-        return cls(**d)
+from avgcli.audio.netconfig import ModelConfig
 
 
 class ConvFrontEnd(nn.Module):
@@ -180,43 +155,3 @@ class BiGRUClassifier(nn.Module):
             mx = seq.masked_fill(~mask[:, :, None], float("-inf")).amax(1)
             feat = torch.cat([mean, mx], dim=1)
         return self.head(self.drop(feat))
-
-
-class Ensemble(nn.Module):
-    """N classifiers; ``forward`` returns ``log(mean_i softmax_i)``, so a softmax of it is the
-    members' mean posterior."""
-
-    def __init__(self, members: list[nn.Module]) -> None:
-        super().__init__()
-        self.members = nn.ModuleList(members)
-        self.cfg = members[0].cfg
-
-    def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        probs = torch.stack([torch.softmax(m(x, lengths), dim=1) for m in self.members])
-        return torch.log(probs.mean(0).clamp(min=1e-12))
-
-
-def build_one(cfg: ModelConfig) -> nn.Module:
-    """One network of the architecture ``cfg.arch`` (never an ensemble)."""
-    if cfg.arch == "cnn2d":
-        from avgcli.audio.cnn import SpecCNN  # it imports ModelConfig from here
-
-        return SpecCNN(cfg)
-    return BiGRUClassifier(cfg)
-
-
-def build_model(cfg: ModelConfig) -> nn.Module:
-    """The network a config describes (an :class:`Ensemble` when ``members > 1``)."""
-    if cfg.members > 1:
-        return Ensemble([build_one(cfg) for _ in range(cfg.members)])
-    return build_one(cfg)
-
-
-def pad_batch(
-    seqs: list[torch.Tensor] | list[Any],
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Stack ``[(n_frames_i, n_features)]`` into ``(batch, max_frames, n_features)`` + lengths."""
-    tensors = [torch.as_tensor(s, dtype=torch.float32) for s in seqs]
-    lengths = torch.tensor([len(s) for s in tensors], dtype=torch.int64)
-    x = nn.utils.rnn.pad_sequence(tensors, batch_first=True)
-    return x, lengths

@@ -7,13 +7,11 @@ coloured rings, landmarks coloured shapes; depth is the table plane minus object
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import cv2
 import numpy as np
 
 from avgcli.layout import Layout, SceneObject
+from avgcli.manifest.files import reindex, write_scene
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import SceneType
 from avgcli.seeding import stable_seed
@@ -144,7 +142,6 @@ def write_toy_scenes(ds: Dataset, per_split: dict[str, int], seed: int = 0) -> i
     """Record ``per_split`` toy scenes of every scene type into ``ds`` (files + manifest index,
     as ``avg record --scene`` does); the camera is set to 128 x 128. Returns scenes written."""
     from avgcli.manifest.paper import default_camera
-    from avgcli.pipeline.record import reindex, scene_paths
 
     ds.manifest.camera = default_camera(128, 128)
     contents = ds.manifest.content_names
@@ -158,22 +155,20 @@ def write_toy_scenes(ds: Dataset, per_split: dict[str, int], seed: int = 0) -> i
                 layout = sample_toy_layout(st, contents, rng)
                 layout.seed = s
                 rgb, depth = render_toy(layout, rng)
-                rgb_p, depth_p, side = scene_paths(ds.root, st.id, idx)
-                rgb_p.parent.mkdir(parents=True, exist_ok=True)
-                cv2.imwrite(str(rgb_p), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-                cv2.imwrite(str(depth_p), np.round(depth * 1000).astype(np.uint16))
-                meta = {
-                    "id": f"scene/{st.id}/{idx:05d}",
-                    "kind": "scene",
-                    "scene_type": st.id,
-                    "index": idx,
-                    "split": split,
-                    "seed": s,
-                    "driver": "toy",
-                    "depth": ds.rel(depth_p),
-                    "layout": layout.to_json(),
-                }
-                Path(side).write_text(json.dumps(meta))
+                write_scene(
+                    ds,
+                    st.id,
+                    idx,
+                    rgb,
+                    depth,
+                    ds.manifest.camera.depth_scale,
+                    {
+                        "split": split,
+                        "seed": s,
+                        "driver": "toy",
+                        "layout": layout.to_json(),
+                    },
+                )
                 idx += 1
                 n += 1
     reindex(ds)

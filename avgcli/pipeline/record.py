@@ -1,11 +1,6 @@
 """``avg record``: record audio takes or scene snapshots from a driver into a data set.
 
-Layout under the data set folder::
-
-    raw/audio/<object>/<action>/<take>.flac   + <take>.json   (sidecar: every fact of the take)
-    raw/scenes/<type>/<index>.png             + <index>_depth.png (uint16, millimetres)
-                                              + <index>.json  (sidecar: layout, split, seed)
-
+Where each item lives and how its sidecar is written is :mod:`avgcli.manifest.files`.
 A take or scene is finished when its sidecar exists (written last, atomically). Re-running
 skips finished items; Ctrl-C keeps every finished item, removes the partial one, and leaves
 a valid manifest that indexes exactly what is on disk.
@@ -14,29 +9,31 @@ a valid manifest that indexes exactly what is on disk.
 from __future__ import annotations
 
 import contextlib
-import io
-import json
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
-import soundfile as sf
 
-from avgcli import __version__
 from avgcli.drivers.base import ActionSpec, Driver, DriverError
 from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
-from avgcli.fsio import atomic_write_bytes, atomic_write_json, remove_stale_temps
+from avgcli.fsio import remove_stale_temps
+from avgcli.manifest.files import (
+    AUDIO_DIR,
+    SCENE_DIR,
+    audio_paths,
+    reindex,
+    scene_paths,
+    write_scene,
+    write_take,
+)
 from avgcli.manifest.io import Dataset
-from avgcli.manifest.schema import Manifest, Recording, SplitName
+from avgcli.manifest.schema import Manifest, SplitName
 from avgcli.seeding import stable_seed
 
-AUDIO_DIR = "raw/audio"
-SCENE_DIR = "raw/scenes"
 #: A temp file untouched this long is a leftover of a killed writer (one take or scene is
 #: written in milliseconds); younger ones may belong to another record running beside.
 STALE_TEMP_S = 120.0
@@ -166,78 +163,6 @@ def plan_scenes(cfg: RecordConfig, m: Manifest) -> list[_Job]:
     ]
 
 
-def audio_paths(root: Path, obj: str, action: str, take: int) -> tuple[Path, Path]:
-    base = root / AUDIO_DIR / obj / action / f"{take:04d}"
-    return base.with_suffix(".flac"), base.with_suffix(".json")
-
-
-def scene_paths(root: Path, scene_type: int, index: int) -> tuple[Path, Path, Path]:
-    base = root / SCENE_DIR / str(scene_type) / f"{index:05d}"
-    return (
-        base.with_suffix(".png"),
-        base.parent / f"{base.name}_depth.png",
-        base.with_suffix(".json"),
-    )
-
-
-# -- index ---------------------------------------------------------------------------------
-def _recording_from_sidecar(ds: Dataset, sidecar: Path) -> Recording | None:
-    try:
-        meta = json.loads(sidecar.read_text())
-        main = sidecar.with_suffix(".flac" if meta["kind"] == "audio" else ".png")
-        if not main.is_file():
-            return None
-        return Recording(
-            id=meta["id"],
-            kind=meta["kind"],
-            path=ds.rel(main),
-            sidecar=ds.rel(sidecar),
-            object=meta.get("object"),
-            action=meta.get("action"),
-            fill=meta.get("fill"),
-            take=meta.get("take"),
-            scene_type=meta.get("scene_type"),
-            split=meta.get("split"),
-            driver=meta["driver"],
-            sample_rate=meta.get("sample_rate"),
-            duration_s=meta.get("duration_s"),
-            seed=meta.get("seed"),
-        )
-    except (OSError, ValueError, KeyError):
-        return None
-
-
-def reindex(ds: Dataset) -> int:
-    """Make ``manifest.recordings`` list exactly the finished items on disk. Returns the count.
-
-    Recovers takes written before a hard kill and drops entries whose files vanished.
-    """
-    found: list[Recording] = []
-    for sub in (AUDIO_DIR, SCENE_DIR):
-        folder = ds.root / sub
-        if folder.exists():
-            for sidecar in sorted(folder.rglob("*.json")):
-                rec = _recording_from_sidecar(ds, sidecar)
-                if rec is not None:
-                    found.append(rec)
-    ds.manifest.recordings = found
-    return len(found)
-
-
-# -- recording -----------------------------------------------------------------------------
-def _flac_bytes(samples: np.ndarray, sample_rate: int) -> bytes:
-    buf = io.BytesIO()
-    sf.write(buf, np.clip(samples, -1.0, 1.0), sample_rate, format="FLAC", subtype="PCM_16")
-    return buf.getvalue()
-
-
-def _png_bytes(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", image)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
-
-
 def _action_spec(m: Manifest, name: str) -> ActionSpec:
     a = m.action(name)
     return ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
@@ -277,31 +202,26 @@ def _record_take(
             samples = librosa.resample(
                 samples, orig_sr=clip.sample_rate, target_sr=m.audio.sample_rate
             ).astype(np.float32)
-        rec_id = f"audio/{job.key}/{action}/{job.index:04d}"
         partial[:] = [flac, sidecar]
         if overwrite:
             sidecar.unlink(missing_ok=True)
-        atomic_write_bytes(flac, _flac_bytes(samples, m.audio.sample_rate))
         a = m.action(action)
-        atomic_write_json(
-            sidecar,
+        rec_id = write_take(
+            ds,
+            job.key,
+            action,
+            job.index,
+            samples,
+            m.audio.sample_rate,
             {
-                "id": rec_id,
-                "kind": "audio",
-                "object": job.key,
-                "action": action,
-                "take": job.index,
                 "fill": round(fill, 4),
                 "seed": seed,
                 "driver": driver.name,
                 "driver_options": {k: str(v) for k, v in driver.options.items()},
-                "sample_rate": m.audio.sample_rate,
-                "duration_s": round(len(samples) / m.audio.sample_rate, 6),
                 "angular_velocity": a.angular_velocity,
                 "angular_acceleration": a.angular_acceleration,
                 "started": clip.started,
                 "meta": clip.meta,
-                "avg_version": __version__,
             },
         )
         partial.clear()
@@ -334,29 +254,23 @@ def _record_scene(
             f"{frame.rgb.dtype}; the manifest's camera expects "
             f"({m.camera.height}, {m.camera.width}, 3) uint8"
         )
-    depth_units = np.clip(np.round(frame.depth / m.camera.depth_scale), 0, 65535).astype(np.uint16)
-    rec_id = f"scene/{st.id}/{job.index:05d}"
     partial[:] = [rgb_path, depth_path, sidecar]
     if overwrite:
         sidecar.unlink(missing_ok=True)
-    atomic_write_bytes(rgb_path, _png_bytes(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
-    atomic_write_bytes(depth_path, _png_bytes(depth_units))
-    atomic_write_json(
-        sidecar,
+    rec_id = write_scene(
+        ds,
+        st.id,
+        job.index,
+        frame.rgb,
+        frame.depth,
+        m.camera.depth_scale,
         {
-            "id": rec_id,
-            "kind": "scene",
-            "scene_type": st.id,
-            "index": job.index,
             "split": job.split,
             "seed": scene_seed,
             "driver": driver.name,
             "driver_options": {k: str(v) for k, v in driver.options.items()},
-            "depth": ds.rel(depth_path),
-            "depth_scale": m.camera.depth_scale,
             "timestamp": frame.timestamp,
             "layout": frame.layout.to_json() if frame.layout is not None else None,
-            "avg_version": __version__,
         },
     )
     partial.clear()
