@@ -1,9 +1,7 @@
 """Target recognition accuracy (TRA) and the candidate head's mAP@0.5 (issue 4 §4).
 
-An instruction counts when its candidate set is right — every bottle the reference admits is
-found and nothing else is taken for one — and its destination is right (or correctly absent).
-A predicted box is right for a true object when its centre lies inside the true box and
-IoU >= 0.5. mAP@0.5 is the VOC all-point average precision of the candidate head, averaged over
+The TRA rule is :mod:`avgcli.grounding.tra` (the same for layouts in :mod:`avgcli.task.score`).
+mAP@0.5 is the VOC all-point average precision of the candidate head, averaged over
 the classes present in the split's true boxes.
 """
 
@@ -18,11 +16,12 @@ import cv2
 import numpy as np
 import torch
 
-from avgcli.grounding.boxes import average_precision, box_iou, box_right
+from avgcli.grounding.boxes import average_precision, box_iou
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
 from avgcli.grounding.infer import SceneScores, score_scenes, select
 from avgcli.grounding.model import GroundingNet
 from avgcli.grounding.parse import parse_instruction
+from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
 
@@ -35,20 +34,12 @@ def instruction_correct(
     target: torch.Tensor,
     gt_dest: int,
 ) -> bool:
-    """The TRA test for one instruction (indices into ``scores`` and the true objects)."""
-    right = box_right(scores.boxes, gt_boxes) if len(scores.boxes) else None
-    want = target.nonzero().flatten().tolist()
-    if len(cands) != len(want) or right is None:
-        return False
-    used: set[int] = set()
-    for c in cands:
-        hit = [t for t in want if bool(right[c, t]) and t not in used]
-        if not hit:
-            return False
-        used.add(hit[0])
-    if gt_dest < 0:
-        return dest is None
-    return dest is not None and bool(right[dest, gt_dest])
+    """The TRA test (:func:`avgcli.grounding.tra.reference_right`) on the scene table's tensors:
+    ``target`` is the ``(T,)`` mask of referred bottles, ``gt_dest`` the bowl index or -1."""
+    referred = target.nonzero().flatten().tolist()
+    return reference_right(
+        scores.boxes, cands, dest, gt_boxes, referred, gt_dest if gt_dest >= 0 else None
+    )
 
 
 def _map50(dets: list[SceneScores], scenes: SceneSet, n_classes: int) -> float:
