@@ -46,8 +46,22 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.slow
-def test_eval_offline_prints_table1_and_table3(trained: Path) -> None:
+def test_eval_offline_prints_table1_and_table3(
+    trained: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from avgcli.grounding import infer
+
+    calls = {"score_scenes": 0}
+    real = infer.score_scenes
+
+    def counting(*args: Any, **kwargs: Any) -> Any:
+        calls["score_scenes"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(infer, "score_scenes", counting)  # Grounder.ground calls this one
     out = avg("eval-offline", "-d", str(trained))
+    assert calls["score_scenes"] == 0, "Table III grounded the test scenes a second time"
+    monkeypatch.undo()
     assert "table1" in out and "table3" in out and "grounding" in out
     rows = {r["scene"]: r for r in out["table3"]}
     assert {1, 3} <= set(rows) <= {1, 3, 5}  # scene 5 may get no test scene at this size

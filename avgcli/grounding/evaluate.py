@@ -76,8 +76,12 @@ def evaluate_split(
     split: str = "test",
     batch: int = 16,
     keep_examples: int = 0,
+    scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
+
+    ``scored``, when given, receives every instruction's scores keyed by (scene id, text):
+    ``(the scene's SceneScores, the expression's index in it)``, for Table III to reuse.
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
@@ -101,6 +105,8 @@ def evaluate_split(
             dets.append(sc)
             for j, i in enumerate(per_scene[s]):
                 p = parsed[i]
+                if scored is not None:
+                    scored[(scenes.scene_ids[s], instr.texts[i])] = (sc, j)
                 cands, dest = select(
                     sc, sc.probs[j], classes, p.destination is not None, p.relation is not None
                 )
@@ -221,7 +227,12 @@ def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict[str, Any]:
+def evaluate_grounding(
+    ds: Dataset,
+    model_dir: Path,
+    report: Any = None,
+    scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
+) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
     ``report``: an :class:`avgcli.report.Report` (gets a "Grounding" section, example PNGs and
@@ -233,7 +244,9 @@ def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict
     from avgcli.grounding.train import load_model
 
     net, vocab = load_model(Path(model_dir))
-    result = evaluate_split(ds, net, vocab, "test", keep_examples=2 if report is not None else 0)
+    result = evaluate_split(
+        ds, net, vocab, "test", keep_examples=2 if report is not None else 0, scored=scored
+    )
     if report is not None:
         folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)
         md = report_markdown(ds, result, folder)

@@ -186,7 +186,18 @@ class Grounder:
         parsed = parse_instruction(text, self.manifest)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
         scores = score_scenes(self.net, self.vocab, img, [[text]])[0]
-        probs = scores.probs[0]
+        return self.from_scores(scores, 0, parsed, depth)
+
+    def from_scores(
+        self,
+        scores: SceneScores,
+        j: int,
+        parsed: ParsedInstruction,
+        depth: np.ndarray | None,
+    ) -> Grounding:
+        """The grounding of expression ``j`` of a scene scored already (:func:`score_scenes`),
+        so that a split scored in batches is not scored again per instruction."""
+        probs = scores.probs[j]
         cands, dest = select(
             scores,
             probs,

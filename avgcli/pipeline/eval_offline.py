@@ -66,12 +66,13 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         )
         md.append(audio.pop("markdown"))
         out.update({k: v for k, v in audio.items() if k != "report_dir"})
+    scored: dict[tuple[str, str], Any] = {}  # the test split scored once, for Table III too
     if want_grounding or (want_table3 and cfg.scene is None):
         from avgcli.grounding.evaluate import evaluate_grounding
 
         g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
         rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
-        grounding = evaluate_grounding(ds, g_dir, rep)
+        grounding = evaluate_grounding(ds, g_dir, rep, scored=scored)
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
@@ -87,6 +88,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 audio_model=audio_dir,
                 grounding_model=cfg.grounding_model,
                 limit=cfg.limit,
+                scored=scored or None,
             ),
             progress=progress,
         )

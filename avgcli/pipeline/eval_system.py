@@ -47,6 +47,9 @@ class Table3Config:
     grounding_model: Path | None = None
     seed: int | None = None
     limit: int | None = None  # at most this many instructions per scene type (quick runs)
+    #: the test split scored already by ``evaluate_grounding(scored=...)``: (scene id, text)
+    #: -> (SceneScores, expression index); Table III then grounds nothing again
+    scored: dict[tuple[str, str], Any] | None = None
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -61,6 +64,7 @@ def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, n
 def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict[str, Any]]:
     """Table III rows: ``{"scene", "type", "tra", "ara", "otsr", "n"}`` per scene type."""
     from avgcli.grounding.infer import Grounder
+    from avgcli.grounding.parse import parse_instruction
     from avgcli.grounding.tables import layout_from_objects
     from avgcli.pipeline.run_task import make_listener
 
@@ -112,7 +116,12 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
             driver.use_scene(rgb, depth, layout, ep_seed)
             truth = truth_from_instruction(row)
             rng = np.random.default_rng(ep_seed)
-            grounding = grounder.ground(rgb, depth, row["text"])
+            hit = cfg.scored.get((row["scene_id"], row["text"])) if cfg.scored else None
+            if hit is not None:
+                parsed = parse_instruction(row["text"], m)
+                grounding = grounder.from_scores(hit[0], hit[1], parsed, depth)
+            else:
+                grounding = grounder.ground(rgb, depth, row["text"])
             ep = run_episode(driver, _Fixed(grounding), listener, actions, row["text"], rng)
             after = driver.layout
             st = stats[int(row["scene_type"])]
