@@ -163,3 +163,16 @@ def test_vote_and_fusion() -> None:
     confident_minority = np.array([[0.34, 0.33, 0.33]] * 3 + [[0.0, 1.0, 0.0]])
     assert decide(confident_minority, "vote")[0] == 0
     assert decide(confident_minority, "fusion")[0] == 1
+
+
+def test_feature_spec_refuses_what_its_kind_cannot_do() -> None:
+    from avgcli.audio.frontend import FeatureSpec
+
+    m, g = MfccSettings(), NoiseGate(enabled=False)
+    with pytest.raises(ValueError, match="deltas"):
+        FeatureSpec(16000, m, g, kind="logmel", deltas=True)
+    with pytest.raises(ValueError, match="noise-floor"):
+        FeatureSpec(16000, m, g, kind="mfcc", floor=True)
+    with pytest.raises(ValueError, match="kind"):
+        FeatureSpec(16000, m, g, kind="cqt")  # type: ignore[arg-type]
+    assert FeatureSpec(16000, m, g, kind="mfcc", deltas=True).n_features == 3 * m.n_mfcc

@@ -47,6 +47,18 @@ class FeatureSpec:
     kind: Literal["mfcc", "logmel"] = "mfcc"
     floor: bool = False  # logmel: add the height-above-floor map
 
+    def __post_init__(self) -> None:
+        # A setting the kind cannot honour is refused, not ignored: a model card must say
+        # what the features really were.
+        if self.kind not in ("mfcc", "logmel"):
+            raise ValueError(f"feature kind {self.kind!r}; choose mfcc or logmel")
+        if self.deltas and self.kind != "mfcc":
+            raise ValueError(f"deltas are MFCC deltas; feature kind {self.kind!r} has none")
+        if self.floor and self.kind != "logmel":
+            raise ValueError(f"the noise-floor map is a log-mel map; kind {self.kind!r} has none")
+        if self.window_s is not None and self.window_s <= 0:
+            raise ValueError(f"window_s={self.window_s} must be a positive number of seconds")
+
     @property
     def n_maps(self) -> int:
         """Spectrogram maps side by side in a log-mel frame (1 for MFCC)."""

@@ -86,15 +86,18 @@ def feature_spec(ds: Dataset, recipe: Recipe, window: float | None) -> FeatureSp
             update={"n_mfcc": recipe.n_mfcc or mfcc.n_mfcc, "n_mels": recipe.n_mels or mfcc.n_mels}
         )
     gate = a.noise_gate if recipe.gate else a.noise_gate.model_copy(update={"enabled": False})
-    return FeatureSpec(
-        sample_rate=a.sample_rate,
-        mfcc=mfcc,
-        gate=gate,
-        deltas=recipe.deltas,
-        window_s=window,
-        kind=recipe.features,
-        floor=recipe.floor,
-    )
+    try:
+        return FeatureSpec(
+            sample_rate=a.sample_rate,
+            mfcc=mfcc,
+            gate=gate,
+            deltas=recipe.deltas,
+            window_s=window,
+            kind=recipe.features,
+            floor=recipe.floor,
+        )
+    except ValueError as e:
+        raise UsageError(f"recipe {recipe.name!r}: {e}") from None
 
 
 def _card(name: str, recipe: Recipe, data: AudioData, metrics: dict[str, Any], ds: Dataset) -> str:
