@@ -83,6 +83,7 @@ ONLINE_LANE = $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --comp
 
 demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper $(INIT)
+	@echo "$(DEMO)" > datasets/.default  # the default data set of every command from now on
 	@mkdir -p $(LOGS)
 	@echo "== record: 960 audio takes (background) and the scenes of types 1-6"
 	@$(call beside,record-audio,$(AVG) record -d $(DEMO) --all $(TAKES),$(RECORD_SCENES))

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
 from avgcli.errors import ManifestError, UsageError
 from avgcli.fsio import resolve_inside
@@ -21,6 +22,8 @@ from avgcli.manifest.export import (
 from avgcli.manifest.io import Dataset, load_manifest, parse_manifest, save_manifest
 from avgcli.manifest.paper import paper_manifest
 from avgcli.manifest.schema import FillRange, Manifest
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_schema_file_matches_models() -> None:
@@ -216,3 +219,42 @@ def test_init_image_width_scales_the_camera(tmp_path: Path) -> None:
         assert getattr(cam, k) == pytest.approx(getattr(want, k))
     with pytest.raises(UsageError, match="--image-width"):
         run_init(tmp_path / "r", Path("datasets/paper"), image_width=8)
+
+
+def test_default_dataset_follows_env_then_demo_marker(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from avgcli.manifest.io import default_dataset
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("AVG_DATASET", raising=False)
+    assert default_dataset() == Path("datasets/paper")
+    (tmp_path / "datasets").mkdir()
+    (tmp_path / "datasets" / ".default").write_text("datasets/demo\n")
+    assert default_dataset() == Path("datasets/demo")
+    monkeypatch.setenv("AVG_DATASET", "elsewhere/mine")
+    assert default_dataset() == Path("elsewhere/mine")
+
+
+def test_the_tracked_protocol_is_never_written(tmp_path: Path) -> None:
+    """`avg record` (and every writing step) on datasets/paper is refused before any work."""
+    import shutil
+
+    from avgcli.cli.main import app
+
+    proto = tmp_path / "paper"
+    shutil.copytree(REPO / "datasets" / "paper", proto)
+    before = (proto / "manifest.json").read_bytes()
+    runner = CliRunner()
+    for args in (
+        ["record", "--object", "hawthorn", "--action", "shake", "--takes", "1"],
+        ["build-dataset"],
+        ["train-audio", "--epochs", "1"],
+        ["train-grounding", "--epochs", "1"],
+    ):
+        res = runner.invoke(app, [*args, "-d", str(proto)])
+        assert res.exit_code == 2, res.output
+        assert "paper's protocol" in res.output and "avg init" in res.output
+        assert len(res.output.strip().splitlines()) == 1
+    assert (proto / "manifest.json").read_bytes() == before
+    assert not (proto / "raw").exists()

@@ -12,7 +12,7 @@ from avgcli.pipeline.build_dataset import BuildDatasetConfig, run_build_dataset
 
 
 def command(
-    dataset: DatasetOpt = Path("datasets/paper"),
+    dataset: DatasetOpt,
     import_audio: Annotated[
         Path | None,
         typer.Option("--import-audio", help="Import WAV/FLAC recordings from this folder first."),

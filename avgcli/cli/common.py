@@ -22,6 +22,7 @@ from rich.progress import (
 )
 
 from avgcli.errors import AvgError
+from avgcli.manifest.io import default_dataset
 
 console = Console(stderr=True, highlight=False)
 out = Console(highlight=False, soft_wrap=True)
@@ -32,7 +33,11 @@ _state: dict[str, bool] = {"debug": False}
 DatasetOpt = Annotated[
     Path,
     typer.Option(
-        "--dataset", "-d", help="Data set folder (holds manifest.json).", show_default=True
+        "--dataset",
+        "-d",
+        help="Data set folder (holds manifest.json).",
+        default_factory=default_dataset,
+        show_default="$AVG_DATASET, else the one `make demo` built, else datasets/paper",
     ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]

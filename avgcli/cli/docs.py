@@ -68,7 +68,11 @@ def cli_doc_text() -> str:
                 if p.param_type_name == "option"
                 else (f"`{p.name.upper()}`")
             )
-            default = "" if p.default in (None, False, [], ()) else f"`{p.default}`"
+            if callable(p.default):  # a default worked out at run time says what it is
+                shown = getattr(p, "show_default", None)
+                default = f"{shown}" if isinstance(shown, str) else ""
+            else:
+                default = "" if p.default in (None, False, [], ()) else f"`{p.default}`"
             text = (getattr(p, "help", None) or "").replace("|", "\\|")
             parts.append(f"| {opts} | {text} | {default} |")
         ex = EXAMPLES.get(name)

@@ -21,7 +21,7 @@ from avgcli.cli.common import (
 
 
 def command(
-    dataset: DatasetOpt = Path("datasets/paper"),
+    dataset: DatasetOpt,
     audio_only: Annotated[
         bool, typer.Option("--audio-only", help="Only Table I (the sound classifier).")
     ] = False,

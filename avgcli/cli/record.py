@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -44,6 +43,7 @@ def summary(result: RecordResult) -> None:
 
 
 def command(
+    dataset: DatasetOpt,
     obj: Annotated[
         list[str] | None, typer.Option("--object", "-o", help="Content to record (repeatable).")
     ] = None,
@@ -65,7 +65,6 @@ def command(
     count: Annotated[
         int | None, typer.Option("--count", help="With --scene: how many (default: manifest's).")
     ] = None,
-    dataset: DatasetOpt = Path("datasets/paper"),
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     seed: SeedOpt = None,

@@ -53,8 +53,8 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
 
 
 def command(
+    dataset: DatasetOpt,
     instruction: Annotated[str | None, typer.Argument(help="The instruction, in quotes.")] = None,
-    dataset: DatasetOpt = Path("datasets/paper"),
     scene: Annotated[
         int | None, typer.Option("--scene", help="Scene type for a fresh scene.")
     ] = None,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -23,7 +22,7 @@ from avgcli.cli.common import (
 
 
 def command(
-    dataset: DatasetOpt = Path("datasets/paper"),
+    dataset: DatasetOpt,
     recipe: Annotated[
         str,
         typer.Option(

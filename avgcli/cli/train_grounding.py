@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -23,7 +22,7 @@ from avgcli.cli.common import (
 
 
 def command(
-    dataset: DatasetOpt = Path("datasets/paper"),
+    dataset: DatasetOpt,
     epochs: Annotated[
         int | None, typer.Option("--epochs", help="Epochs (default 6, about 14 min on two cores).")
     ] = None,

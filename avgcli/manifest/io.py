@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import platform
 import subprocess
 from collections.abc import Iterator
@@ -21,6 +22,42 @@ from avgcli.manifest.schema import Manifest
 MANIFEST_NAME = "manifest.json"
 LOCK_NAME = ".manifest.lock"
 PAPER_DATASET = "datasets/paper"
+#: A file in a data set folder that makes avg refuse to write its manifest: the shipped
+#: protocol (``datasets/paper``) is tracked by git and must stay as it was checked out.
+READ_ONLY_NAME = "READ_ONLY"
+#: Environment variable naming the data set a command uses when it gets no ``--dataset``.
+DATASET_ENV = "AVG_DATASET"
+#: A file (relative to the working directory, git-ignored) that ``make demo`` leaves, naming
+#: the data set it built; the default after ``$AVG_DATASET``.
+DEFAULT_MARKER = "datasets/.default"
+
+
+def default_dataset() -> Path:
+    """The data set a command uses without ``--dataset``: ``$AVG_DATASET``, else the folder
+    named in ``datasets/.default`` (left by ``make demo``), else ``datasets/paper``."""
+    env = os.environ.get(DATASET_ENV, "").strip()
+    if env:
+        return Path(env)
+    marker = Path(DEFAULT_MARKER)
+    try:
+        named = marker.read_text(encoding="utf-8").strip() if marker.is_file() else ""
+    except (OSError, UnicodeDecodeError):
+        named = ""
+    return Path(named) if named else Path(PAPER_DATASET)
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse to change a read-only data set (the tracked protocol), before any work is done.
+
+    Raises:
+        ManifestError: ``folder`` holds a ``READ_ONLY`` file; says how to make a data set.
+    """
+    if (folder / READ_ONLY_NAME).exists():
+        raise ManifestError(
+            f"{folder} is the paper's protocol, kept unchanged ({READ_ONLY_NAME}); make a data "
+            f"set of your own with `avg init datasets/mine --from {folder}` (or `make demo`), "
+            f"then pass -d datasets/mine or set {DATASET_ENV}"
+        )
 
 
 def _loc(loc: tuple[int | str, ...]) -> str:
@@ -99,7 +136,12 @@ def git_revision() -> str | None:
 
 
 def save_manifest(folder: Path, manifest: Manifest) -> None:
-    """Validate and write ``folder/manifest.json`` atomically, stamping provenance."""
+    """Validate and write ``folder/manifest.json`` atomically, stamping provenance.
+
+    Raises:
+        ManifestError: the folder is read-only (:func:`check_writable`).
+    """
+    check_writable(folder)
     manifest.provenance.updated = datetime.now(UTC)
     manifest.provenance.avg_version = __version__
     manifest.provenance.git_revision = git_revision() or manifest.provenance.git_revision

@@ -19,7 +19,7 @@ from typing import Any
 from avgcli.audio.importer import import_audio
 from avgcli.audio.table import build_audio_table
 from avgcli.errors import UsageError
-from avgcli.manifest.io import Dataset
+from avgcli.manifest.io import Dataset, check_writable
 
 Progress = Callable[[int, int, str], None]
 
@@ -39,6 +39,7 @@ def run_build_dataset(
     if cfg.import_audio is not None:
         if not cfg.pattern:
             raise UsageError("--import-audio needs --pattern, e.g. --pattern '{object}_{take}.wav'")
+        check_writable(cfg.dataset)
         _, n, created = import_audio(
             cfg.dataset, cfg.import_audio, cfg.pattern, cfg.action, progress
         )
@@ -49,6 +50,7 @@ def run_build_dataset(
     elif cfg.pattern or cfg.action:
         raise UsageError("--pattern and --action go with --import-audio DIR")
     ds = Dataset.open(cfg.dataset)
+    check_writable(ds.root)  # before any work: the tracked protocol stays as checked out
     recs = ds.manifest.recordings
     n_audio = sum(r.kind == "audio" for r in recs)
     n_scene = sum(r.kind == "scene" for r in recs)

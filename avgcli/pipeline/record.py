@@ -30,7 +30,7 @@ from avgcli.manifest.files import (
     write_scene,
     write_take,
 )
-from avgcli.manifest.io import Dataset
+from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import Manifest, SplitName
 from avgcli.seeding import stable_seed
 
@@ -287,6 +287,7 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     ``interrupted`` or ``failed``, so that the caller can print a summary and exit non-zero.
     """
     ds = Dataset.open(cfg.dataset)
+    check_writable(ds.root)  # before any work: the tracked protocol stays as checked out
     m = ds.manifest
     fill = cfg.fill or (m.protocol.fill.low, m.protocol.fill.high)
     _check_fill(fill)

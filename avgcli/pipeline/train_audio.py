@@ -52,7 +52,7 @@ from avgcli.audio.training import (
     select_units,
 )
 from avgcli.errors import UsageError
-from avgcli.manifest.io import Dataset
+from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import ModelEntry
 from avgcli.seeding import stable_seed
 
@@ -136,6 +136,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
     if cfg.window is not None and cfg.window <= 0:
         raise UsageError(f"--window {cfg.window} must be a positive number of seconds")
     ds = Dataset.open(cfg.dataset)
+    check_writable(ds.root)  # before any work: the tracked protocol stays as checked out
     seed = cfg.seed if cfg.seed is not None else ds.manifest.provenance.seed
     info = dist_utils.init(cfg.device)
     try:

@@ -17,7 +17,7 @@ from typing import Any
 
 from avgcli import distributed
 from avgcli.errors import UsageError
-from avgcli.manifest.io import Dataset
+from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import ModelEntry
 from avgcli.tables import table_hash
 
@@ -54,6 +54,7 @@ def run_train_grounding(
     from avgcli.grounding.train import TrainSettings, train_grounding
 
     ds = Dataset.open(cfg.dataset)
+    check_writable(ds.root)  # before any work: the tracked protocol stays as checked out
     data_hash = table_hash(ds, "scenes", "instructions")
     seed = cfg.seed if cfg.seed is not None else ds.manifest.provenance.seed
     if cfg.width is not None and not (0 < cfg.width <= 1):
