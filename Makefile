@@ -1,6 +1,6 @@
 # avg: two entry points for a fresh machine with Python 3.11 and make.
 #   make demo   the whole pipeline on the simulator (QUICK=1 for a small first look)
-#   make test   ruff + pytest
+#   make test   ruff + mypy + pytest
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -31,11 +31,13 @@ venv: $(STAMP)
 # CI runs everything, the slow end-to-end tests included (a few minutes on 2 cores).
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
 
 # While developing: skip the tests marked slow.
 test-fast: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q -m "not slow"
 
 schema: $(STAMP)

@@ -27,7 +27,7 @@ import torch
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
 from avgcli.audio.netconfig import ModelConfig
-from avgcli.audio.networks import build_model, pad_batch
+from avgcli.audio.networks import build_model, config_of, pad_batch
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 
@@ -48,7 +48,7 @@ def unit_probabilities(
 ) -> np.ndarray:
     """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``."""
     model.eval()
-    out = np.zeros((len(units), model.cfg.n_classes), dtype=np.float64)
+    out = np.zeros((len(units), config_of(model).n_classes), dtype=np.float64)
     order = np.argsort([len(u) for u in units], kind="stable")
     for s in range(0, len(order), batch_size):
         idx = order[s : s + batch_size]
@@ -131,7 +131,7 @@ class AudioClassifier:
                 "kind": "audio",
                 "classes": self.classes,
                 "decision": self.decision,
-                "model": self.model.cfg.to_json(),
+                "model": config_of(self.model).to_json(),
                 "features": self.spec.to_json(),
                 **self.info,
             },

@@ -20,14 +20,24 @@ class Ensemble(nn.Module):
     """N classifiers; ``forward`` returns ``log(mean_i softmax_i)``, so a softmax of it is the
     members' mean posterior."""
 
+    cfg: ModelConfig
+
     def __init__(self, members: list[nn.Module]) -> None:
         super().__init__()
         self.members = nn.ModuleList(members)
-        self.cfg = members[0].cfg
+        self.cfg = config_of(members[0])
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         probs = torch.stack([torch.softmax(m(x, lengths), dim=1) for m in self.members])
         return torch.log(probs.mean(0).clamp(min=1e-12))
+
+
+def config_of(model: nn.Module) -> ModelConfig:
+    """The :class:`ModelConfig` a classifier (one network or an ensemble) was built from."""
+    cfg = model.__dict__.get("cfg")  # a plain attribute, not a parameter or buffer
+    if not isinstance(cfg, ModelConfig):
+        raise TypeError(f"{type(model).__name__} is not an avg sound classifier (no cfg)")
+    return cfg
 
 
 def build_one(cfg: ModelConfig) -> nn.Module:

@@ -32,7 +32,7 @@ from avgcli.audio.classifier import clip_probabilities, unit_probabilities
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser, n_maps
 from avgcli.audio.netconfig import ModelConfig
-from avgcli.audio.networks import Ensemble, build_one, pad_batch
+from avgcli.audio.networks import Ensemble, build_one, config_of, pad_batch
 from avgcli.audio.recipes import Recipe
 from avgcli.audio.table import AudioData
 from avgcli.errors import UsageError
@@ -353,7 +353,7 @@ def fit_ensemble(job: FitJob) -> FitResult:
         )
         results.append(fit(member))
     model = Ensemble([r.model for r in results])
-    model.cfg = dataclasses.replace(results[0].model.cfg, members=recipe.members)
+    model.cfg = dataclasses.replace(config_of(results[0].model), members=recipe.members)
     acc, _, _ = evaluate(
         model, job.val, job.norm, job.data, job.val_clips, recipe.decision, job.device
     )

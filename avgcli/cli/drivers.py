@@ -32,5 +32,5 @@ def command(json_: JsonOpt = False) -> None:
             return
         table = Table("driver", "from", "target", "description")
         for r in rows:
-            table.add_row(r["name"], r["source"], r["target"], r["description"])
+            table.add_row(*(str(r[k]) for k in ("name", "source", "target", "description")))
         out.print(table)

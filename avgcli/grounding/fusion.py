@@ -51,6 +51,10 @@ class PyramidFusion(nn.Module):
     def forward(self, f_v: list[torch.Tensor], f_t: torch.Tensor) -> torch.Tensor:
         m1, m2, m3 = (fuse(v, f_t) for fuse, v in zip(self.levels, f_v, strict=True))
         x = F.interpolate(m1, scale_factor=2.0)
-        x = self.merge2(torch.cat([x, m2, coord_map(len(x), *m2.shape[2:], x.device)], 1))
+        x = self.merge2(
+            torch.cat([x, m2, coord_map(len(x), m2.shape[2], m2.shape[3], x.device)], 1)
+        )
         x = F.interpolate(x, scale_factor=2.0)
-        return self.merge3(torch.cat([x, m3, coord_map(len(x), *m3.shape[2:], x.device)], 1))
+        return self.merge3(
+            torch.cat([x, m3, coord_map(len(x), m3.shape[2], m3.shape[3], x.device)], 1)
+        )

@@ -19,6 +19,8 @@ from avgcli.grounding.darknet import ConvBN
 class CandidateHead(nn.Module):
     """``forward(p3 (B, C, h, w))`` -> raw ``(B, A, 5 + K, h, w)``: obj, tx, ty, tw, th, classes."""
 
+    anchors: torch.Tensor  # (A, 2) anchor sizes, pixels (a buffer)
+
     def __init__(self, c_in: int, anchors: list[list[float]], n_classes: int, stride: int = 8):
         super().__init__()
         self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32))

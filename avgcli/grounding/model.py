@@ -9,7 +9,7 @@ attention (the paper's Method section; see docs/grounding.md for the equation-to
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from torch import nn
@@ -20,8 +20,17 @@ from avgcli.grounding.fusion import PyramidFusion
 from avgcli.grounding.head import CandidateHead
 from avgcli.grounding.language import PhraseAttentionEncoder
 
-FULL = {"width": 1.0, "blocks": [1, 2, 8, 8, 4], "neck_depth": 3}
-SMALL = {"width": 0.125, "blocks": [1, 1, 2, 2, 1], "neck_depth": 1}
+
+class Arch(TypedDict):
+    """The backbone's size: channel width multiplier, residual blocks per stage, neck depth."""
+
+    width: float
+    blocks: list[int]
+    neck_depth: int
+
+
+FULL: Arch = {"width": 1.0, "blocks": [1, 2, 8, 8, 4], "neck_depth": 3}
+SMALL: Arch = {"width": 0.125, "blocks": [1, 1, 2, 2, 1], "neck_depth": 1}
 
 
 @dataclass
@@ -42,9 +51,9 @@ class GroundingConfig:
     classes: list[str]
     anchors: list[list[float]]
     image_size: int = 256
-    width: float = SMALL["width"]  # type: ignore[assignment]
-    blocks: list[int] = field(default_factory=lambda: list(SMALL["blocks"]))  # type: ignore[arg-type]
-    neck_depth: int = SMALL["neck_depth"]  # type: ignore[assignment]
+    width: float = SMALL["width"]
+    blocks: list[int] = field(default_factory=lambda: list(SMALL["blocks"]))
+    neck_depth: int = SMALL["neck_depth"]
     hidden: int = 64
     dim: int = 64
     heads: int = 4
@@ -78,7 +87,8 @@ class GroundingNet(nn.Module):
         self.head = CandidateHead(c3, cfg.anchors, len(cfg.classes), stride=8)
         text_dim = self.language.out_dim if cfg.attention_text else 0
         self.attention = RegionAttention(cfg.dim, c3, len(cfg.classes), cfg.heads, text_dim)
-        self.to(memory_format=torch.channels_last)  # ~1.4x faster convolutions on CPU
+        # ~1.4x faster convolutions on CPU; torch's stubs omit Module.to(memory_format=...)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     @property
     def size(self) -> tuple[int, int]:

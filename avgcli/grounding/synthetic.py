@@ -74,7 +74,9 @@ def _sample(st: SceneType, contents: list[str], rng: np.random.Generator) -> Lay
         b = place("bowl", 22, 22, (4, 48))
         objs.append(_obj(f"bowl_{i}", "bowl", b, str(c)))
     n_lm = int(rng.integers(rules.landmark_count[0], rules.landmark_count[1] + 1))
-    lms = rng.permutation(rules.landmarks)[:n_lm] if rules.landmarks else []
+    lms: list[str] = []
+    if rules.landmarks:
+        lms = [str(c) for c in rng.permutation(rules.landmarks)[:n_lm]]
     for i, cls in enumerate(lms):
         _, w, h = LANDMARK_LOOK.get(str(cls), ((128, 128, 128), 24, 24))
         b = place(str(cls), w, h, (40, size))

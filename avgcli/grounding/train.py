@@ -183,7 +183,7 @@ def seed_everything(seed: int) -> None:
 def build_config(
     ds: Dataset, scenes: SceneSet, vocab: Vocab, classes: list[str], s: TrainSettings
 ) -> GroundingConfig:
-    arch = dict(FULL if s.full else SMALL)
+    arch = (FULL if s.full else SMALL).copy()
     if s.width is not None:
         arch["width"] = s.width
     wh = (scenes.boxes[..., 2:] - scenes.boxes[..., :2])[scenes.mask].numpy()
@@ -193,9 +193,9 @@ def build_config(
         classes=classes,
         anchors=[[round(float(a), 2) for a in row] for row in anchors],
         image_size=int(scenes.images.shape[-1]),
-        width=float(arch["width"]),  # type: ignore[arg-type]
-        blocks=list(arch["blocks"]),  # type: ignore[arg-type]
-        neck_depth=int(arch["neck_depth"]),  # type: ignore[arg-type]
+        width=float(arch["width"]),
+        blocks=list(arch["blocks"]),
+        neck_depth=int(arch["neck_depth"]),
     )
 
 

@@ -96,7 +96,7 @@ def table1(probs: np.ndarray, clips: np.ndarray, data: AudioData, method: str) -
         }
     average: dict[str, float | None] = {}
     for k in ("all", *actions):
-        vals = [r[k] for r in out_rows.values() if r[k] is not None]
+        vals = [v for r in out_rows.values() if (v := r[k]) is not None]
         average[k] = float(np.mean(vals)) if vals else None
     return {
         "rows": out_rows,

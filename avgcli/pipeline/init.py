@@ -40,6 +40,8 @@ def run_init(
     m.models = {}
     m.active_models = {}
     if image_width is not None:
+        if m.camera is None:
+            raise UsageError(f"--image-width: {source} has no camera settings to scale")
         m.camera = scaled_camera(m.camera, image_width)
     m.provenance = Provenance(
         avg_version=__version__, seed=seed if seed is not None else m.provenance.seed
