@@ -9,6 +9,7 @@ import typer
 from avgcli import __version__
 from avgcli.cli import (
     build_dataset,
+    calibrate,
     drivers,
     eval_offline,
     init,
@@ -55,6 +56,7 @@ app.command("train-grounding")(train_grounding.command)
 app.command("eval-offline")(eval_offline.command)
 app.command("run-task")(run_task.command)
 app.command("drivers")(drivers.command)
+app.command("calibrate")(calibrate.command)
 
 
 def main() -> None:

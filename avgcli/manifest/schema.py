@@ -236,6 +236,22 @@ class InstructionSettings(_Model):
     )
 
 
+class CameraCalibration(_Model):
+    """How `camera_to_robot` was measured by `avg calibrate` (eye-to-hand, ChArUco)."""
+
+    method: str
+    """Hand-eye method, e.g. 'park+lm' (Park-Martin, refined on the reprojection error)."""
+    poses: int = Field(ge=3)
+    """Board poses the solve used."""
+    reprojection_px: float = Field(ge=0, description="RMS corner reprojection error, pixels.")
+    board: str = ""
+    """The board, e.g. '5x7 charuco 40/30 mm 4X4_50'."""
+    driver: str | None = None
+    """Driver the calibration ran on."""
+    date: datetime
+    """When it was measured (UTC)."""
+
+
 class Camera(_Model):
     """Pinhole camera above the table. Extrinsics map camera coordinates to the robot base."""
 
@@ -253,6 +269,8 @@ class Camera(_Model):
     camera_to_robot: list[list[float]] = Field(description="4x4 homogeneous transform, metres.")
     depth_scale: float = Field(0.001, gt=0, description="Metres per unit of the 16-bit depth PNG.")
     depth_range: tuple[float, float] = Field((0.2, 3.0), description="Valid depth, metres.")
+    calibration: CameraCalibration | None = None
+    """Set by `avg calibrate`: how `camera_to_robot` was measured; null = nominal."""
 
     @field_validator("camera_to_robot")
     @classmethod

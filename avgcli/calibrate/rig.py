@@ -1,0 +1,58 @@
+"""What a driver must offer to be calibrated: :class:`CalibrationRig`.
+
+A driver supports ``avg calibrate`` when it has these members (structural typing: it need
+not inherit from anything). The ``ur`` driver provides them; ``sim`` and ``replay`` do not.
+Drivers stay unaware of calibration except through :meth:`CalibrationRig.attach_tool`, the
+twin's hook to draw what the hand holds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from avgcli.drivers.base import Frame
+
+__all__ = ["CalibrationRig", "ToolRender"]
+
+#: ``render(rgb, depth, T_base_tcp, T_base_cam, K)``: draws the held tool into a capture in place.
+ToolRender = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+@runtime_checkable
+class CalibrationRig(Protocol):
+    """An arm that moves a hand-held board in view of a fixed camera (eye-to-hand)."""
+
+    def tcp_pose(self) -> np.ndarray:
+        """The measured ``(4, 4)`` TCP -> robot base transform (``T_base_tcp``), metres."""
+        ...
+
+    def move_tcp(self, pose: np.ndarray) -> None:
+        """Move the TCP to ``pose`` (``(4, 4)`` ``T_base_tcp``) and wait until it is there.
+
+        Raises:
+            DriverError: the pose breaks a limit (raised before anything moves, naming the
+                limit) or the arm faulted while moving.
+        """
+        ...
+
+    def capture(self) -> Frame:
+        """One RGB-D frame of the fixed camera."""
+        ...
+
+    def camera_intrinsics(self) -> tuple[float, float, float, float, int, int]:
+        """``(fx, fy, cx, cy, width, height)`` of the colour images :meth:`capture` returns
+        (pixels), undistorted."""
+        ...
+
+    def attach_tool(self, render: ToolRender) -> None:
+        """Twin only: call ``render(rgb, depth, T_base_tcp, T_base_cam, K)`` on every
+        capture, with the twin's true poses, to draw the held board."""
+        ...
+
+    @property
+    def twin_camera_to_robot(self) -> np.ndarray | None:
+        """The twin's true ``(4, 4)`` camera -> base transform; ``None`` on a real rig."""
+        ...

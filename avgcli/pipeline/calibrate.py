@@ -1,0 +1,363 @@
+"""``avg calibrate``: measure the fixed camera's pose in the robot base frame (eye-to-hand).
+
+The hand holds a ChArUco board; the step plans ``poses`` TCP poses that show it to the camera
+(using the manifest's camera section as the nominal pose), moves there one by one, reads the
+TCP pose the arm reports, captures a frame, detects the board, and solves the hand-eye
+problem (:mod:`avgcli.calibrate.solve`). An accepted result (RMS reprojection error at most
+``max_reprojection_px``, enough poses, rotations about two axes) is written into the manifest's
+camera section in one transaction: ``camera_to_robot``, the intrinsics it was measured with,
+and ``calibration``. Anything else (a refused result, a driver fault, Ctrl-C) writes nothing.
+
+On a twin (``rig.twin_camera_to_robot`` is not ``None``) the board is drawn into the twin's
+captures by :class:`avgcli.calibrate.BoardRenderer`, and the result is scored against the
+twin's true pose; on a real rig the operator is asked to mount the board first.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avgcli.calibrate import (
+    METHODS,
+    BoardRenderer,
+    CalibrationRig,
+    Workspace,
+    board_mount,
+    detect_board,
+    parse_board,
+    plan_poses,
+    rotation_spread,
+    solve_eye_to_hand,
+)
+from avgcli.calibrate.detect import BoardDetection
+from avgcli.calibrate.geometry import rotation_angle_deg
+from avgcli.camera import camera_to_robot_matrix, intrinsics
+from avgcli.drivers.base import Driver, DriverError
+from avgcli.drivers.registry import driver_for
+from avgcli.errors import AvgError, UsageError, unknown
+from avgcli.manifest.io import Dataset
+from avgcli.manifest.schema import Camera, CameraCalibration
+
+Progress = Callable[[int, int, str], None]
+#: Asks the operator one line; True = go on. May raise on a timeout.
+Confirm = Callable[[str], bool]
+
+#: Consecutive moves the driver may refuse (before moving) before the run stops.
+MAX_REFUSED_IN_A_ROW = 3
+#: Poses whose own PnP fit is worse than this are not used (a bad detection), pixels.
+MAX_POSE_PX = 2.0
+#: The second-largest spread of the TCP rotations must reach this, degrees (two axes).
+MIN_SPREAD_DEG = 3.0
+
+
+class CalibrationRejected(AvgError):
+    """The calibration ran but its result is not good enough; the manifest is untouched."""
+
+    exit_code = 1
+
+
+class CalibrationAborted(AvgError):
+    """The driver refused or failed mid-run; the arm stopped and nothing was written."""
+
+    exit_code = 1
+
+
+@dataclass
+class CalibrateConfig:
+    """What ``avg calibrate`` does. Distances in metres, angles in degrees, errors in pixels.
+
+    Attributes:
+        rig: a rig to use instead of the registry's driver (tests; not connected here).
+        confirm: how to ask the operator (a real rig); ``None`` refuses a real rig.
+        settle_s: wait after each move before the capture (a real arm rings), s; 0 on a twin.
+        max_reprojection_px: largest accepted RMS reprojection error.
+        min_poses: fewest poses with a detected board accepted.
+        mount_offset_m: nominal board distance beyond the TCP along the tool z.
+    """
+
+    dataset: Path = Path("datasets/paper")
+    driver: str | None = None
+    driver_options: dict[str, Any] = field(default_factory=dict)
+    board: str = "5x7"
+    square_m: float = 0.04
+    marker_m: float = 0.03
+    dictionary: str = "4X4_50"
+    poses: int = 15
+    method: str = "park"
+    refine: bool = True
+    workspace: Workspace | None = None
+    mount_offset_m: float = 0.05
+    max_reprojection_px: float = 1.0
+    min_poses: int = 6
+    settle_s: float = 0.5
+    dry_run: bool = False
+    noise_std: float = 2.0
+    blur_sigma: float = 0.5
+    seed: int = 0
+    rig: CalibrationRig | None = None
+    confirm: Confirm | None = None
+
+
+@dataclass
+class CalibrateResult:
+    """What a run measured (``camera_to_robot`` is ``None`` on a dry run)."""
+
+    dataset: str
+    driver: str
+    method: str
+    planned: list[np.ndarray]
+    refused: list[tuple[int, str]] = field(default_factory=list)
+    skipped: list[tuple[int, str]] = field(default_factory=list)
+    poses: int = 0
+    reprojection_px: float | None = None
+    camera_to_robot: np.ndarray | None = None
+    translation_error_mm: float | None = None
+    rotation_error_deg: float | None = None
+    warnings: list[str] = field(default_factory=list)
+    dry_run: bool = False
+    seconds: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``--json`` object: errors against the truth only where it exists (twin)."""
+        if self.dry_run:
+            return {
+                "dry_run": True,
+                "driver": self.driver,
+                "poses": len(self.planned),
+                "refused": [{"candidate": i, "reason": r} for i, r in self.refused],
+                "tcp_poses": [np.round(p, 6).tolist() for p in self.planned],
+            }
+        out: dict[str, Any] = {}
+        if self.translation_error_mm is not None:
+            out["translation_error_mm"] = round(self.translation_error_mm, 4)
+        if self.rotation_error_deg is not None:
+            out["rotation_error_deg"] = round(self.rotation_error_deg, 5)
+        out["reprojection_px"] = (
+            None if self.reprojection_px is None else round(self.reprojection_px, 4)
+        )
+        out["poses"] = self.poses
+        out["method"] = self.method
+        out["skipped"] = [{"pose": i, "reason": r} for i, r in self.skipped]
+        out["warnings"] = list(self.warnings)
+        out["camera_to_robot"] = (
+            None if self.camera_to_robot is None else np.round(self.camera_to_robot, 7).tolist()
+        )
+        return out
+
+
+def _same_pose(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-3 and rotation_angle_deg(a, b) < 0.1)
+
+
+def _intrinsics(rig: CalibrationRig) -> tuple[np.ndarray, int, int]:
+    fx, fy, cx, cy, w, h = rig.camera_intrinsics()
+    if not (fx > 0 and fy > 0 and int(w) >= 16 and int(h) >= 16):
+        raise UsageError(f"the driver reports unusable intrinsics {(fx, fy, cx, cy, w, h)}")
+    k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+    return k, int(w), int(h)
+
+
+def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> CalibrateResult:
+    """Calibrate the camera of ``cfg.dataset`` (see the module docstring).
+
+    Raises:
+        UsageError: bad options, no camera section, a driver that cannot calibrate, too few
+            plannable poses, or no operator to mount the board on a real rig.
+        CalibrationAborted: the driver failed or refused repeatedly; nothing written.
+        CalibrationRejected: too few detections, degenerate rotations or too large an error;
+            nothing written.
+    """
+    t0 = time.monotonic()
+    update = progress or (lambda done, total, desc: None)
+    ds = Dataset.open(cfg.dataset)
+    m = ds.manifest
+    if m.camera is None:
+        raise UsageError(
+            f"{cfg.dataset}: the manifest has no camera section; the pose plan needs the "
+            "nominal camera (start from `avg init D --from datasets/paper`)"
+        )
+    if cfg.method not in METHODS:
+        raise unknown("hand-eye method", cfg.method, list(METHODS), "--method")
+    if cfg.max_reprojection_px <= 0:
+        raise UsageError("--max-error must be > 0 pixels")
+    if cfg.min_poses < 3:
+        raise UsageError("--min-poses must be at least 3")
+    spec = parse_board(cfg.board, cfg.square_m, cfg.marker_m, cfg.dictionary)
+    mount = board_mount(spec, cfg.mount_offset_m)
+    rig: Any = (
+        cfg.rig if cfg.rig is not None else driver_for(m.driver, cfg.driver, cfg.driver_options)
+    )
+    name = getattr(rig, "name", None) or type(rig).__name__
+    if not isinstance(rig, CalibrationRig):
+        raise UsageError(f"driver {name!r} cannot calibrate; use --driver ur")
+    prior = camera_to_robot_matrix(m.camera)
+    owned: Driver | None = rig if cfg.rig is None and isinstance(rig, Driver) else None
+
+    if cfg.dry_run:
+        plan = plan_poses(
+            cfg.poses,
+            spec,
+            mount,
+            prior,
+            intrinsics(m.camera),
+            m.camera.width,
+            m.camera.height,
+            cfg.workspace,
+        )
+        return CalibrateResult(
+            str(ds.root),
+            name,
+            cfg.method,
+            plan.poses,
+            plan.refused,
+            dry_run=True,
+            seconds=time.monotonic() - t0,
+        )
+
+    try:
+        if owned is not None:
+            owned.connect()
+            owned.configure(
+                sample_rate=m.audio.sample_rate, camera=m.camera, contents=m.content_names
+            )
+        k, width, height = _intrinsics(rig)
+        truth = rig.twin_camera_to_robot
+        if truth is not None:
+            rig.attach_tool(
+                BoardRenderer(
+                    spec, mount, noise_std=cfg.noise_std, blur_sigma=cfg.blur_sigma, seed=cfg.seed
+                )
+            )
+        plan = plan_poses(cfg.poses, spec, mount, prior, k, width, height, cfg.workspace)
+        if len(plan.poses) < cfg.min_poses:
+            why = plan.refused[0][1] if plan.refused else "no candidates"
+            raise UsageError(
+                f"only {len(plan.poses)} of {cfg.poses} poses fit the workspace and the view "
+                f"(first refusal: {why}); widen --workspace or check the manifest's camera"
+            )
+        if truth is None:
+            ask = (
+                f"Mount the {spec.label} board on the hand, centred, {cfg.mount_offset_m:g} m "
+                "beyond the TCP, printed side toward the camera; the arm will then move "
+                f"through {len(plan.poses)} poses."
+            )
+            if cfg.confirm is None:
+                raise UsageError(
+                    "a real rig needs the operator to mount the board: run it in a terminal"
+                )
+            if not cfg.confirm(ask):
+                raise UsageError("the operator did not confirm the board; nothing moved")
+        settle = 0.0 if truth is not None else cfg.settle_s
+        result = CalibrateResult(str(ds.root), name, cfg.method, plan.poses, plan.refused)
+        tcp: list[np.ndarray] = []
+        dets: list[BoardDetection] = []
+        start = np.asarray(rig.tcp_pose(), dtype=np.float64)
+        before = start
+        refused_in_a_row = 0
+        n = len(plan.poses)
+        for i, pose in enumerate(plan.poses):
+            update(i, n, f"pose {i + 1}/{n}: moving")
+            try:
+                rig.move_tcp(pose)
+            except DriverError as e:
+                after = np.asarray(rig.tcp_pose(), dtype=np.float64)
+                if not _same_pose(before, after):
+                    raise CalibrationAborted(
+                        f"pose {i + 1}/{n}: {e}; the arm stopped, nothing written"
+                    ) from e
+                refused_in_a_row += 1
+                result.skipped.append((i, f"refused by the driver: {e}"))
+                if refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
+                    raise CalibrationAborted(
+                        f"the driver refused {refused_in_a_row} poses in a row (last: {e}); "
+                        "nothing written"
+                    ) from e
+                continue
+            refused_in_a_row = 0
+            if settle > 0:
+                time.sleep(settle)
+            measured = np.asarray(rig.tcp_pose(), dtype=np.float64)
+            before = measured
+            update(i, n, f"pose {i + 1}/{n}: detecting")
+            det = detect_board(rig.capture().rgb, spec, k)
+            if det is None:
+                result.skipped.append((i, "board not found"))
+            elif det.reprojection_px > MAX_POSE_PX:
+                result.skipped.append((i, f"poor board fit {det.reprojection_px:.2f} px"))
+            else:
+                tcp.append(measured)
+                dets.append(det)
+            update(i + 1, n, f"pose {i + 1}/{n}: {len(dets)} boards")
+        try:
+            rig.move_tcp(start)
+        except DriverError as e:
+            # Refused before moving: the arm waits at the last pose; the data stand.
+            if not _same_pose(before, np.asarray(rig.tcp_pose(), dtype=np.float64)):
+                raise
+            result.warnings.append(f"did not return to the start pose: {e}")
+    except DriverError as e:
+        raise CalibrationAborted(f"{e}; the arm stopped, nothing written") from e
+    finally:
+        if owned is not None:
+            owned.disconnect()
+
+    if len(dets) < cfg.min_poses:
+        raise CalibrationRejected(
+            f"the board was found in {len(dets)} of {n} poses (need {cfg.min_poses}); check the "
+            "board settings (--board/--square/--marker/--dictionary), its mount and the light; "
+            "manifest untouched"
+        )
+    spread = math.degrees(rotation_spread(tcp)[1])
+    if spread < MIN_SPREAD_DEG:
+        raise CalibrationRejected(
+            f"the poses rotate about one axis only ({spread:.1f} deg about the second); the "
+            "solve is degenerate; manifest untouched"
+        )
+    solved = solve_eye_to_hand(tcp, dets, k, cfg.method, cfg.refine)
+    result.poses = solved.poses
+    result.method = solved.method
+    result.reprojection_px = solved.reprojection_px
+    if solved.reprojection_px > cfg.max_reprojection_px:
+        raise CalibrationRejected(
+            f"reprojection error {solved.reprojection_px:.2f} px over {solved.poses} poses "
+            f"exceeds --max-error {cfg.max_reprojection_px:g} px; manifest untouched (check "
+            "the board's printed sizes, the intrinsics and that the board sits firmly)"
+        )
+    x = solved.T_base_cam.copy()
+    x[3] = [0.0, 0.0, 0.0, 1.0]
+    result.camera_to_robot = x
+    if truth is not None:
+        t = np.asarray(truth, dtype=np.float64)
+        result.translation_error_mm = float(np.linalg.norm(x[:3, 3] - t[:3, 3]) * 1000)
+        result.rotation_error_deg = rotation_angle_deg(x, t)
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    with ds.transaction() as mm:
+        base = (mm.camera or m.camera).model_dump()
+        base.update(
+            width=width,
+            height=height,
+            fx=float(fx),
+            fy=float(fy),
+            cx=float(cx),
+            cy=float(cy),
+            camera_to_robot=x.tolist(),
+            calibration=CameraCalibration(
+                method=solved.method,
+                poses=solved.poses,
+                reprojection_px=solved.reprojection_px,
+                board=spec.label,
+                driver=name,
+                date=datetime.now(UTC),
+            ).model_dump(),
+        )
+        mm.camera = Camera.model_validate(base)
+    result.seconds = time.monotonic() - t0
+    return result
