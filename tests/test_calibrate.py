@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -169,6 +170,18 @@ def test_render_then_detect_recovers_the_board_pose() -> None:
         assert det.reprojection_px < 0.3
         # the board's depth is drawn too: the plane about 0.7 m away along the axis
         assert 0.6 < float(np.median(depth[depth > 0])) < 0.8
+
+
+def test_renderer_takes_k_as_a_matrix_or_a_tuple() -> None:
+    mount = board_mount(SPEC)
+    pose = TRUTH @ from_rt(np.eye(3), [-0.1, -0.14, 0.7]) @ invert(mount)
+    images = []
+    for k in (K, (CAM.fx, CAM.fy, CAM.cx, CAM.cy), (CAM.fx, CAM.fy, CAM.cx, CAM.cy, 256, 256)):
+        rgb = np.full((CAM.height, CAM.width, 3), 140, np.uint8)
+        BoardRenderer(SPEC, mount)(rgb, np.zeros(rgb.shape[:2], np.float32), pose, TRUTH, k)
+        images.append(rgb)
+    assert (images[0] != 140).any()
+    assert all(np.array_equal(images[0], im) for im in images[1:])
 
 
 def test_board_facing_away_is_not_drawn() -> None:
@@ -386,6 +399,19 @@ def test_cli_json_keys_on_a_twin(paper_ds: Dataset, fake_registered: None) -> No
     assert "NaN" not in r.stdout
     cam = Dataset.open(paper_ds.root).manifest.camera
     assert cam is not None and cam.calibration is not None and cam.calibration.driver == "fakerig"
+
+
+def test_cli_saves_a_printable_board(tmp_path: Path) -> None:
+    path = tmp_path / "board.png"
+    r = runner.invoke(app, ["calibrate", "--save-board", str(path), "--dpi", "150", "--json"])
+    assert r.exit_code == 0, r.output
+    assert _json(r.stdout)["board"] == "5x7 charuco 40/30 mm 4X4_50"
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    per_square = round(0.04 / 0.0254 * 150)  # 236 px: 40 mm at 150 dpi
+    assert img.shape == (7 * per_square + per_square, 5 * per_square + per_square)
+    assert detect_board(np.ascontiguousarray(img[::4, ::4]), SPEC, K) is not None
+    r = runner.invoke(app, ["calibrate", "--save-board", str(tmp_path / "board.jpg")])
+    assert r.exit_code == 2 and ".png" in r.output
 
 
 def test_cli_dry_run_and_errors(paper_ds: Dataset, fake_registered: None) -> None:

@@ -103,6 +103,20 @@ class BoardSpec:
         """
         return _board_image(self, int(px_per_square), round(margin_squares * px_per_square))
 
+    def printable_png(self, dpi: int = 300) -> bytes:
+        """The board as PNG bytes that print at true size at ``dpi`` (stored in the file;
+        print at 100 %, no "fit to page", then measure a square and pass it as --square)."""
+        import io
+
+        from PIL import Image
+
+        px_per_square = round(self.square_m / 0.0254 * dpi)
+        buf = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(self.image(px_per_square))).save(
+            buf, format="PNG", dpi=(dpi, dpi)
+        )
+        return buf.getvalue()
+
 
 @lru_cache(maxsize=8)
 def _cv_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:

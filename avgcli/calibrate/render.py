@@ -18,9 +18,19 @@ import numpy as np
 from avgcli.calibrate.board import BoardSpec
 from avgcli.calibrate.geometry import from_rt, invert
 
-__all__ = ["BoardRenderer", "board_mount"]
+__all__ = ["BoardRenderer", "as_k", "board_mount"]
 
 MARGIN_SQUARES = 0.5
+
+
+def as_k(K: object) -> np.ndarray:
+    """``(3, 3)`` float64 intrinsics from a 3x3 matrix or ``(fx, fy, cx, cy[, w, h])``."""
+    k = np.asarray(K, dtype=np.float64)
+    if k.shape == (3, 3):
+        return k
+    if k.ndim == 1 and k.size in (4, 6):
+        return np.array([[k[0], 0.0, k[2]], [0.0, k[1], k[3]], [0.0, 0.0, 1.0]])
+    raise ValueError(f"intrinsics must be 3x3 or (fx, fy, cx, cy[, w, h]), got shape {k.shape}")
 
 
 def board_mount(spec: BoardSpec, offset_m: float = 0.05) -> np.ndarray:
@@ -75,7 +85,7 @@ class BoardRenderer:
             return
         h, w = rgb.shape[:2]
         s = int(self.supersample)
-        k = np.asarray(K, dtype=np.float64)
+        k = as_k(K)
         # Pixel centres: output (u, v) is supersampled ((u + 0.5) s - 0.5, (v + 0.5) s - 0.5).
         ks = np.array(
             [

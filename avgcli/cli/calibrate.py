@@ -23,7 +23,7 @@ from avgcli.cli.common import (
 )
 from avgcli.drivers.registry import parse_options
 from avgcli.errors import UsageError
-from avgcli.pipeline.calibrate import CalibrateConfig, CalibrateResult, run_calibrate
+from avgcli.pipeline.calibrate import CalibrateConfig, CalibrateResult, run_calibrate, save_board
 
 
 def ask_operator(message: str, timeout_s: float) -> bool:
@@ -113,6 +113,14 @@ def command(
     timeout: Annotated[
         float, typer.Option("--timeout", help="Seconds to wait for the operator (real rig).")
     ] = 120.0,
+    save_board_: Annotated[
+        Path | None,
+        typer.Option(
+            "--save-board",
+            help="Write the printable board (PNG, true size at --dpi) to this file and exit.",
+        ),
+    ] = None,
+    dpi: Annotated[int, typer.Option("--dpi", help="With --save-board: print resolution.")] = 300,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Plan and print the poses; nothing moves.")
     ] = False,
@@ -124,6 +132,12 @@ def command(
     manifest's camera section; a result over --max-error is refused and nothing is written.
     """
     with handle_errors():
+        if save_board_ is not None:
+            label = save_board(save_board_, board, square, marker, dictionary, dpi)
+            console.print(f"wrote {save_board_}: {label}; print at 100 % and measure a square")
+            if json_:
+                print_json({"board": label, "path": str(save_board_), "dpi": dpi})
+            return
         cfg = CalibrateConfig(
             dataset=dataset,
             driver=driver,

@@ -43,6 +43,7 @@ from avgcli.camera import camera_to_robot_matrix, intrinsics
 from avgcli.drivers.base import Driver, DriverError
 from avgcli.drivers.registry import driver_for
 from avgcli.errors import AvgError, UsageError, unknown
+from avgcli.fsio import atomic_write_bytes
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Camera, CameraCalibration
 
@@ -163,6 +164,26 @@ def _intrinsics(rig: CalibrationRig) -> tuple[np.ndarray, int, int]:
         raise UsageError(f"the driver reports unusable intrinsics {(fx, fy, cx, cy, w, h)}")
     k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
     return k, int(w), int(h)
+
+
+def save_board(
+    path: Path,
+    board: str = "5x7",
+    square_m: float = 0.04,
+    marker_m: float = 0.03,
+    dictionary: str = "4X4_50",
+    dpi: int = 300,
+) -> str:
+    """Write the printable board (PNG at ``dpi``) to ``path`` atomically; returns its label."""
+    if path.suffix.lower() != ".png":
+        raise UsageError(f"--save-board {path}: write a .png file")
+    if not path.parent.is_dir():
+        raise UsageError(f"--save-board {path}: folder {path.parent} does not exist")
+    if not 72 <= dpi <= 1200:
+        raise UsageError(f"--dpi {dpi}: use 72 to 1200")
+    spec = parse_board(board, square_m, marker_m, dictionary)
+    atomic_write_bytes(path, spec.printable_png(dpi))
+    return spec.label
 
 
 def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> CalibrateResult:
