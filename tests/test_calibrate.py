@@ -22,6 +22,7 @@ from avgcli.calibrate import (
     Workspace,
     board_mount,
     detect_board,
+    is_calibration_rig,
     parse_board,
     parse_workspace,
     plan_poses,
@@ -274,6 +275,14 @@ def test_rotation_about_one_axis_is_degenerate() -> None:
 def test_fake_rig_is_a_calibration_rig() -> None:
     assert isinstance(FakeRig(), CalibrationRig)
     assert not isinstance(registry.make_driver("sim", {}), CalibrationRig)
+    assert not is_calibration_rig(registry.make_driver("sim", {}))
+
+    class NotYetConnected(FakeRig):
+        @property
+        def twin_camera_to_robot(self) -> np.ndarray | None:
+            raise AttributeError("no twin before connect()")
+
+    assert is_calibration_rig(NotYetConnected())
 
 
 def test_calibrate_on_a_twin_meets_the_bounds_and_writes_the_camera(paper_ds: Dataset) -> None:
@@ -429,3 +438,17 @@ def test_cli_dry_run_and_errors(paper_ds: Dataset, fake_registered: None) -> Non
     r = runner.invoke(app, ["calibrate", "-d", str(paper_ds.root), "--driver", "sim"])
     assert r.exit_code == 2 and "cannot calibrate" in r.output
     assert _manifest_bytes(paper_ds) == before
+
+
+# -- the ur twin, end to end (runs once the ur driver of issue 10 is merged) --------------
+@pytest.mark.slow
+def test_calibrate_the_ur_twin_end_to_end(paper_ds: Dataset) -> None:
+    pytest.importorskip(
+        "avgcli.drivers.ur", reason="the ur driver (issue 10 section 1) is not merged"
+    )
+    args = ["calibrate", "-d", str(paper_ds.root), "--driver", "ur"]
+    r = runner.invoke(app, [*args, "--driver-opt", "backend=twin", "--json"])
+    assert r.exit_code == 0, r.output
+    out = _json(r.stdout)
+    assert out["translation_error_mm"] <= 2.0 and out["rotation_error_deg"] <= 0.2, out
+    assert out["poses"] >= 6

@@ -11,7 +11,7 @@ from avgcli.calibrate.board import BoardSpec, parse_board
 from avgcli.calibrate.detect import BoardDetection, detect_board
 from avgcli.calibrate.plan import PosePlan, Workspace, parse_workspace, plan_poses
 from avgcli.calibrate.render import BoardRenderer, board_mount
-from avgcli.calibrate.rig import CalibrationRig, ToolRender
+from avgcli.calibrate.rig import CalibrationRig, ToolRender, is_calibration_rig
 from avgcli.calibrate.solve import METHODS, HandEyeResult, rotation_spread, solve_eye_to_hand
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "Workspace",
     "board_mount",
     "detect_board",
+    "is_calibration_rig",
     "parse_board",
     "parse_workspace",
     "plan_poses",

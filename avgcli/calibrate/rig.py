@@ -8,14 +8,15 @@ twin's hook to draw what the hand holds.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from avgcli.drivers.base import Frame
 
-__all__ = ["CalibrationRig", "ToolRender"]
+__all__ = ["MEMBERS", "CalibrationRig", "ToolRender", "is_calibration_rig"]
 
 #: ``render(rgb, depth, T_base_tcp, T_base_cam, K)``: draws the held tool into a capture in place.
 ToolRender = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
@@ -56,3 +57,26 @@ class CalibrationRig(Protocol):
     def twin_camera_to_robot(self) -> np.ndarray | None:
         """The twin's true ``(4, 4)`` camera -> base transform; ``None`` on a real rig."""
         ...
+
+
+#: The members a rig must have.
+MEMBERS = (
+    "tcp_pose",
+    "move_tcp",
+    "capture",
+    "camera_intrinsics",
+    "attach_tool",
+    "twin_camera_to_robot",
+)
+
+
+def is_calibration_rig(obj: Any) -> bool:
+    """Whether ``obj`` is a :class:`CalibrationRig`.
+
+    ``isinstance`` on a runtime protocol (Python 3.11) reads every member, properties
+    included, so a driver whose ``twin_camera_to_robot`` cannot be read before ``connect()``
+    would look incapable; the members are therefore also looked up without running them.
+    """
+    if isinstance(obj, CalibrationRig):
+        return True
+    return all(inspect.getattr_static(obj, name, None) is not None for name in MEMBERS)

@@ -32,6 +32,7 @@ from avgcli.calibrate import (
     Workspace,
     board_mount,
     detect_board,
+    is_calibration_rig,
     parse_board,
     plan_poses,
     rotation_spread,
@@ -217,7 +218,7 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
         cfg.rig if cfg.rig is not None else driver_for(m.driver, cfg.driver, cfg.driver_options)
     )
     name = getattr(rig, "name", None) or type(rig).__name__
-    if not isinstance(rig, CalibrationRig):
+    if not is_calibration_rig(rig):
         raise UsageError(f"driver {name!r} cannot calibrate; use --driver ur")
     prior = camera_to_robot_matrix(m.camera)
     owned: Driver | None = rig if cfg.rig is None and isinstance(rig, Driver) else None
