@@ -306,6 +306,24 @@ def test_calibrate_on_a_twin_meets_the_bounds_and_writes_the_camera(paper_ds: Da
     assert (cam.fx, cam.width) == (CAM.fx, CAM.width)
 
 
+def test_intrinsics_may_come_as_a_mapping(paper_ds: Dataset) -> None:
+    rig = FakeRig()
+    fx, fy, cx, cy, w, h = rig.camera_intrinsics()
+    rig.camera_intrinsics = lambda: {  # type: ignore[method-assign]
+        "width": w,
+        "height": h,
+        "fx": fx,
+        "fy": fy,
+        "cx": cx,
+        "cy": cy,
+    }
+    res = run_calibrate(CalibrateConfig(dataset=paper_ds.root, rig=rig, poses=8))
+    assert res.poses == 8 and res.translation_error_mm is not None
+    rig.camera_intrinsics = lambda: {"fx": fx}  # type: ignore[method-assign]
+    with pytest.raises(UsageError, match="not fx, fy, cx, cy, width, height"):
+        run_calibrate(CalibrateConfig(dataset=paper_ds.root, rig=rig))
+
+
 def test_driver_refusing_poses_outside_its_limits_skips_them(paper_ds: Dataset) -> None:
     # The arm's box is lower than the planner's: it refuses the highest poses before moving.
     plan = plan_poses(15, SPEC, board_mount(SPEC), NOMINAL, K, CAM.width, CAM.height)
@@ -350,7 +368,9 @@ def test_a_too_large_error_is_refused_and_nothing_written(paper_ds: Dataset) -> 
 def test_a_fault_or_ctrl_c_mid_run_writes_nothing(paper_ds: Dataset) -> None:
     before = _manifest_bytes(paper_ds)
     rig = FakeRig(fault_at=4)
-    with pytest.raises(CalibrationAborted, match="pose 5/15: protective stop; the arm stopped"):
+    with pytest.raises(
+        CalibrationAborted, match="pose 5/15: protective stop; calibration stopped, nothing written"
+    ):
         run_calibrate(CalibrateConfig(dataset=paper_ds.root, rig=rig))
     assert len(rig.moves) == 5  # nothing commanded after the fault
     rig = FakeRig(interrupt_at=2)

@@ -43,9 +43,9 @@ class CalibrationRig(Protocol):
         """One RGB-D frame of the fixed camera."""
         ...
 
-    def camera_intrinsics(self) -> tuple[float, float, float, float, int, int]:
+    def camera_intrinsics(self) -> Any:
         """``(fx, fy, cx, cy, width, height)`` of the colour images :meth:`capture` returns
-        (pixels), undistorted."""
+        (pixels, undistorted), as a tuple or a mapping with those keys."""
         ...
 
     def attach_tool(self, render: ToolRender) -> None:

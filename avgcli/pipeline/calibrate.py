@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -160,7 +160,17 @@ def _same_pose(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def _intrinsics(rig: CalibrationRig) -> tuple[np.ndarray, int, int]:
-    fx, fy, cx, cy, w, h = rig.camera_intrinsics()
+    """``(K, width, height)`` from ``(fx, fy, cx, cy, width, height)`` or a mapping of those."""
+    got: Any = rig.camera_intrinsics()
+    try:
+        if isinstance(got, Mapping):
+            fx, fy, cx, cy, w, h = (got[k] for k in ("fx", "fy", "cx", "cy", "width", "height"))
+        else:
+            fx, fy, cx, cy, w, h = got
+    except (KeyError, TypeError, ValueError) as e:
+        raise UsageError(
+            f"the driver's camera_intrinsics() gave {got!r}, not fx, fy, cx, cy, width, height"
+        ) from e
     if not (fx > 0 and fy > 0 and int(w) >= 16 and int(h) >= 16):
         raise UsageError(f"the driver reports unusable intrinsics {(fx, fy, cx, cy, w, h)}")
     k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
@@ -293,7 +303,7 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
                 after = np.asarray(rig.tcp_pose(), dtype=np.float64)
                 if not _same_pose(before, after):
                     raise CalibrationAborted(
-                        f"pose {i + 1}/{n}: {e}; the arm stopped, nothing written"
+                        f"pose {i + 1}/{n}: {e}; calibration stopped, nothing written"
                     ) from e
                 refused_in_a_row += 1
                 result.skipped.append((i, f"refused by the driver: {e}"))
@@ -326,7 +336,7 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
                 raise
             result.warnings.append(f"did not return to the start pose: {e}")
     except DriverError as e:
-        raise CalibrationAborted(f"{e}; the arm stopped, nothing written") from e
+        raise CalibrationAborted(f"{e}; calibration stopped, nothing written") from e
     finally:
         if owned is not None:
             owned.disconnect()
