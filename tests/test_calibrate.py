@@ -107,7 +107,7 @@ class FakeRig(Driver):
     def camera_intrinsics(self) -> tuple[float, float, float, float, int, int]:
         return CAM.fx, CAM.fy, CAM.cx, CAM.cy, CAM.width, CAM.height
 
-    def attach_tool(self, render: Any) -> None:
+    def attach_tool(self, render: Any) -> None:  # None detaches
         self.render = render
 
     @property

@@ -48,9 +48,9 @@ class CalibrationRig(Protocol):
         (pixels, undistorted), as a tuple or a mapping with those keys."""
         ...
 
-    def attach_tool(self, render: ToolRender) -> None:
+    def attach_tool(self, render: ToolRender | None) -> None:
         """Twin only: call ``render(rgb, depth, T_base_tcp, T_base_cam, K)`` on every
-        capture, with the twin's true poses, to draw the held board."""
+        capture, with the twin's true poses, to draw the held board; ``None`` detaches it."""
         ...
 
     @property

@@ -15,6 +15,7 @@ twin's true pose; on a real rig the operator is asked to mount the board first.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -23,12 +24,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from avgcli.calibrate import (
     METHODS,
     BoardRenderer,
+    BoardSpec,
     CalibrationRig,
+    HandEyeResult,
     Workspace,
     board_mount,
     detect_board,
@@ -254,6 +258,7 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
             seconds=time.monotonic() - t0,
         )
 
+    attached = False
     try:
         if owned is not None:
             owned.connect()
@@ -268,6 +273,7 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
                     spec, mount, noise_std=cfg.noise_std, blur_sigma=cfg.blur_sigma, seed=cfg.seed
                 )
             )
+            attached = True
         plan = plan_poses(cfg.poses, spec, mount, prior, k, width, height, cfg.workspace)
         if len(plan.poses) < cfg.min_poses:
             why = plan.refused[0][1] if plan.refused else "no candidates"
@@ -276,71 +282,142 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
                 f"(first refusal: {why}); widen --workspace or check the manifest's camera"
             )
         if truth is None:
-            ask = (
-                f"Mount the {spec.label} board on the hand, centred, {cfg.mount_offset_m:g} m "
-                "beyond the TCP, printed side toward the camera; the arm will then move "
-                f"through {len(plan.poses)} poses."
-            )
-            if cfg.confirm is None:
-                raise UsageError(
-                    "a real rig needs the operator to mount the board: run it in a terminal"
-                )
-            if not cfg.confirm(ask):
-                raise UsageError("the operator did not confirm the board; nothing moved")
-        settle = 0.0 if truth is not None else cfg.settle_s
+            _ask_to_mount(cfg, spec.label, len(plan.poses))
         result = CalibrateResult(str(ds.root), name, cfg.method, plan.poses, plan.refused)
-        tcp: list[np.ndarray] = []
-        dets: list[BoardDetection] = []
-        start = np.asarray(rig.tcp_pose(), dtype=np.float64)
-        before = start
-        refused_in_a_row = 0
-        n = len(plan.poses)
-        for i, pose in enumerate(plan.poses):
-            update(i, n, f"pose {i + 1}/{n}: moving")
-            try:
-                rig.move_tcp(pose)
-            except DriverError as e:
-                after = np.asarray(rig.tcp_pose(), dtype=np.float64)
-                if not _same_pose(before, after):
-                    raise CalibrationAborted(
-                        f"pose {i + 1}/{n}: {e}; calibration stopped, nothing written"
-                    ) from e
-                refused_in_a_row += 1
-                result.skipped.append((i, f"refused by the driver: {e}"))
-                if refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
-                    raise CalibrationAborted(
-                        f"the driver refused {refused_in_a_row} poses in a row (last: {e}); "
-                        "nothing written"
-                    ) from e
-                continue
-            refused_in_a_row = 0
-            if settle > 0:
-                time.sleep(settle)
-            measured = np.asarray(rig.tcp_pose(), dtype=np.float64)
-            before = measured
-            update(i, n, f"pose {i + 1}/{n}: detecting")
-            det = detect_board(rig.capture().rgb, spec, k)
-            if det is None:
-                result.skipped.append((i, "board not found"))
-            elif det.reprojection_px > MAX_POSE_PX:
-                result.skipped.append((i, f"poor board fit {det.reprojection_px:.2f} px"))
-            else:
-                tcp.append(measured)
-                dets.append(det)
-            update(i + 1, n, f"pose {i + 1}/{n}: {len(dets)} boards")
-        try:
-            rig.move_tcp(start)
-        except DriverError as e:
-            # Refused before moving: the arm waits at the last pose; the data stand.
-            if not _same_pose(before, np.asarray(rig.tcp_pose(), dtype=np.float64)):
-                raise
-            result.warnings.append(f"did not return to the start pose: {e}")
+        settle = 0.0 if truth is not None else cfg.settle_s
+        tcp, dets = _collect(rig, plan.poses, spec, k, settle, update, result)
     except DriverError as e:
         raise CalibrationAborted(f"{e}; calibration stopped, nothing written") from e
     finally:
+        if attached:
+            with contextlib.suppress(Exception):
+                rig.attach_tool(None)
         if owned is not None:
             owned.disconnect()
 
+    solved = _solve(cfg, tcp, dets, k, len(plan.poses))
+    x = solved.T_base_cam.copy()
+    x[3] = [0.0, 0.0, 0.0, 1.0]
+    result.poses, result.method = solved.poses, solved.method
+    result.reprojection_px, result.camera_to_robot = solved.reprojection_px, x
+    if truth is not None:
+        t = np.asarray(truth, dtype=np.float64)
+        result.translation_error_mm = float(np.linalg.norm(x[:3, 3] - t[:3, 3]) * 1000)
+        result.rotation_error_deg = rotation_angle_deg(x, t)
+    if (width, height) != (m.camera.width, m.camera.height):
+        result.warnings.append(
+            f"the camera section's image size changes from {m.camera.width}x{m.camera.height} "
+            f"to the driver's {width}x{height}"
+        )
+    calibration = CameraCalibration(
+        method=solved.method,
+        poses=solved.poses,
+        reprojection_px=solved.reprojection_px,
+        board=spec.label,
+        driver=name,
+        date=datetime.now(UTC),
+    )
+    with ds.transaction() as mm:
+        base = (mm.camera or m.camera).model_dump()
+        base.update(
+            width=width,
+            height=height,
+            fx=float(k[0, 0]),
+            fy=float(k[1, 1]),
+            cx=float(k[0, 2]),
+            cy=float(k[1, 2]),
+            camera_to_robot=x.tolist(),
+            calibration=calibration.model_dump(),
+        )
+        mm.camera = Camera.model_validate(base)
+    result.seconds = time.monotonic() - t0
+    return result
+
+
+def _ask_to_mount(cfg: CalibrateConfig, label: str, n: int) -> None:
+    """A real rig: the operator mounts the board and says so, before anything moves."""
+    ask = (
+        f"Mount the {label} board on the hand, centred, {cfg.mount_offset_m:g} m beyond the "
+        f"TCP, printed side toward the camera; the arm will then move through {n} poses."
+    )
+    if cfg.confirm is None:
+        raise UsageError("a real rig needs the operator to mount the board: run it in a terminal")
+    if not cfg.confirm(ask):
+        raise UsageError("the operator did not confirm the board; nothing moved")
+
+
+def _collect(
+    rig: CalibrationRig,
+    poses: list[np.ndarray],
+    spec: BoardSpec,
+    k: np.ndarray,
+    settle_s: float,
+    update: Progress,
+    result: CalibrateResult,
+) -> tuple[list[np.ndarray], list[BoardDetection]]:
+    """Visit ``poses``; return the reported TCP poses and board detections where the board
+    was found. Refused (unmoved) poses and misses go to ``result.skipped``.
+
+    Raises:
+        CalibrationAborted: the arm moved and then failed, or refused too often.
+        DriverError: reading the pose or capturing failed.
+    """
+    tcp: list[np.ndarray] = []
+    dets: list[BoardDetection] = []
+    start = np.asarray(rig.tcp_pose(), dtype=np.float64)
+    before = start
+    refused_in_a_row = 0
+    n = len(poses)
+    for i, pose in enumerate(poses):
+        update(i, n, f"pose {i + 1}/{n}: moving")
+        try:
+            rig.move_tcp(pose)
+        except DriverError as e:
+            if not _same_pose(before, np.asarray(rig.tcp_pose(), dtype=np.float64)):
+                raise CalibrationAborted(
+                    f"pose {i + 1}/{n}: {e}; calibration stopped, nothing written"
+                ) from e
+            refused_in_a_row += 1
+            result.skipped.append((i, f"refused by the driver: {e}"))
+            if refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
+                raise CalibrationAborted(
+                    f"the driver refused {refused_in_a_row} poses in a row (last: {e}); "
+                    "nothing written"
+                ) from e
+            continue
+        refused_in_a_row = 0
+        if settle_s > 0:
+            time.sleep(settle_s)
+        measured = np.asarray(rig.tcp_pose(), dtype=np.float64)  # what the arm reports
+        before = measured
+        update(i, n, f"pose {i + 1}/{n}: detecting")
+        det = detect_board(rig.capture().rgb, spec, k)
+        if det is None:
+            result.skipped.append((i, "board not found"))
+        elif det.reprojection_px > MAX_POSE_PX:
+            result.skipped.append((i, f"poor board fit {det.reprojection_px:.2f} px"))
+        else:
+            tcp.append(measured)
+            dets.append(det)
+        update(i + 1, n, f"pose {i + 1}/{n}: {len(dets)} boards")
+    try:
+        rig.move_tcp(start)
+    except DriverError as e:
+        # Refused before moving: the arm waits at the last pose; the measurements stand.
+        if not _same_pose(before, np.asarray(rig.tcp_pose(), dtype=np.float64)):
+            raise
+        result.warnings.append(f"did not return to the start pose: {e}")
+    return tcp, dets
+
+
+def _solve(
+    cfg: CalibrateConfig,
+    tcp: list[np.ndarray],
+    dets: list[BoardDetection],
+    k: np.ndarray,
+    n: int,
+) -> HandEyeResult:
+    """The hand-eye solve with the acceptance checks (:class:`CalibrationRejected`)."""
     if len(dets) < cfg.min_poses:
         raise CalibrationRejected(
             f"the board was found in {len(dets)} of {n} poses (need {cfg.min_poses}); check the "
@@ -353,43 +430,14 @@ def run_calibrate(cfg: CalibrateConfig, progress: Progress | None = None) -> Cal
             f"the poses rotate about one axis only ({spread:.1f} deg about the second); the "
             "solve is degenerate; manifest untouched"
         )
-    solved = solve_eye_to_hand(tcp, dets, k, cfg.method, cfg.refine)
-    result.poses = solved.poses
-    result.method = solved.method
-    result.reprojection_px = solved.reprojection_px
+    try:
+        solved = solve_eye_to_hand(tcp, dets, k, cfg.method, cfg.refine)
+    except (ValueError, cv2.error) as e:
+        raise CalibrationRejected(f"the hand-eye solve failed ({e}); manifest untouched") from e
     if solved.reprojection_px > cfg.max_reprojection_px:
         raise CalibrationRejected(
             f"reprojection error {solved.reprojection_px:.2f} px over {solved.poses} poses "
             f"exceeds --max-error {cfg.max_reprojection_px:g} px; manifest untouched (check "
             "the board's printed sizes, the intrinsics and that the board sits firmly)"
         )
-    x = solved.T_base_cam.copy()
-    x[3] = [0.0, 0.0, 0.0, 1.0]
-    result.camera_to_robot = x
-    if truth is not None:
-        t = np.asarray(truth, dtype=np.float64)
-        result.translation_error_mm = float(np.linalg.norm(x[:3, 3] - t[:3, 3]) * 1000)
-        result.rotation_error_deg = rotation_angle_deg(x, t)
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-    with ds.transaction() as mm:
-        base = (mm.camera or m.camera).model_dump()
-        base.update(
-            width=width,
-            height=height,
-            fx=float(fx),
-            fy=float(fy),
-            cx=float(cx),
-            cy=float(cy),
-            camera_to_robot=x.tolist(),
-            calibration=CameraCalibration(
-                method=solved.method,
-                poses=solved.poses,
-                reprojection_px=solved.reprojection_px,
-                board=spec.label,
-                driver=name,
-                date=datetime.now(UTC),
-            ).model_dump(),
-        )
-        mm.camera = Camera.model_validate(base)
-    result.seconds = time.monotonic() - t0
-    return result
+    return solved
