@@ -128,8 +128,9 @@ def command(
 ) -> None:
     """Move a hand-held ChArUco board in view of the camera and solve camera_to_robot.
 
-    Writes camera_to_robot, the intrinsics used and the reprojection error into the
-    manifest's camera section; a result over --max-error is refused and nothing is written.
+    Writes camera_to_robot, the intrinsics used and the reprojection error into the manifest.
+
+    A result over --max-error, a driver fault or Ctrl-C writes nothing. See docs/calibrate.md.
     """
     with handle_errors():
         if save_board_ is not None:
