@@ -68,7 +68,7 @@ def _summary(r: CalibrateResult) -> None:
 
 
 def command(
-    dataset: DatasetOpt = Path("datasets/paper"),
+    dataset: DatasetOpt,
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     board: Annotated[
