@@ -402,3 +402,37 @@ def test_impossible_rules_raise() -> None:
                     scenes=SplitCounts(train=1, val=0, test=0))
     with pytest.raises(LayoutError):
         sample_layout(st2, CAM, CONTENTS, np.random.default_rng(0))
+
+
+def test_shift_style_moves_the_camera_adds_lookalikes_and_keeps_default_scenes() -> None:
+    """render=shift (issue 12 §3): the capture comes from a camera off its calibrated pose
+    (boxes follow it), drinks cans stand near the bottles, and default scenes are unchanged."""
+    from avgcli.drivers.sim.driver import SimDriver
+
+    def capture(style: str) -> tuple[Layout, Layout, np.ndarray]:
+        d = SimDriver({"render": style})
+        d.connect()
+        d.configure(sample_rate=16000, camera=CAM, contents=CONTENTS)
+        d.new_scene(TYPES[3], 5)
+        frame = d.capture()
+        assert d.layout is not None and frame.layout is not None
+        return d.layout, frame.layout, frame.rgb
+
+    world, seen, rgb = capture("shift")
+    cans = [o for o in seen.objects if o.cls == "can"]
+    assert 1 <= len(cans) <= 3 and not any(c.referable for c in cans)
+    moved = [
+        max(abs(a - b) for a, b in zip(o.box, w.box, strict=True))
+        for o, w in zip(seen.objects, world.objects, strict=True)
+    ]
+    assert max(moved) > 2.0  # the true boxes are those of the shifted camera's image
+    assert all(o.visible_fraction >= 0.6 for o in seen.bottles)
+    again = capture("shift")[2]
+    assert np.array_equal(rgb, again)  # deterministic for the scene
+    plain = SimDriver({})
+    plain.connect()
+    plain.configure(sample_rate=16000, camera=CAM, contents=CONTENTS)
+    plain.new_scene(TYPES[3], 5)
+    assert not any(o.cls == "can" for o in plain.capture().layout.objects)  # type: ignore[union-attr]
+    with pytest.raises(ValueError, match="shift"):
+        SimDriver({"render": "fancy"})

@@ -5,7 +5,9 @@ a scene by (seed, scene type), a capture by the scene and how often the world ch
 
 Options (``--driver-opt key=value``):
     preset: sound preset, ``lab`` (default) or ``clean`` (see docs/sim.md).
-    render: render style, ``default`` or ``clean`` (no lighting/sensor noise).
+    render: render style, ``default``, ``clean`` (no lighting/sensor noise) or ``shift`` (test
+        scenes beyond the training looks: other tables and light, motion blur, a camera off its
+        calibrated pose, occluding bottle look-alikes; docs/sim.md).
     fail_after: raise :class:`DriverError` on the N-th motion command, once (fault injection;
         later commands work, so recovery can be tested).
     timeout_after: raise :class:`DriverTimeout` on the N-th motion command, once.
@@ -29,7 +31,7 @@ from avgcli.drivers.base import (
     now,
 )
 from avgcli.layout import BOTTLE, BOWL, Layout, SceneObject
-from avgcli.manifest.schema import SceneType
+from avgcli.manifest.schema import Camera, SceneType
 from avgcli.seeding import stable_seed
 
 
@@ -56,8 +58,8 @@ class SimDriver(Driver):
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r}; choose one of {', '.join(PRESETS)}")
         self.render_style = str(self.options.get("render", "default"))
-        if self.render_style not in ("default", "clean"):
-            raise ValueError(f"render={self.render_style!r}; choose default or clean")
+        if self.render_style not in ("default", "clean", "shift"):
+            raise ValueError(f"render={self.render_style!r}; choose default, clean or shift")
         self.fail_after = _opt_int(self.options, "fail_after")
         self.timeout_after = _opt_int(self.options, "timeout_after")
         self.sample_rate = 16000
@@ -96,21 +98,43 @@ class SimDriver(Driver):
             raise DriverError("sim: the data set has no camera settings; add `camera` to it")
         self._scene_seed = stable_seed(seed, "scene", scene_type.id)
         rng = np.random.default_rng(self._scene_seed)
-        self._layout = sample_layout(scene_type, self.camera, self.contents, rng)
+        style = self._style()
+        extra: dict[str, Any] = {}
+        if style is not None and style.distractors[1] > 0:  # the shifted style only
+            lo, hi = style.distractors
+            extra = {"distractors": int(rng.integers(lo, hi + 1)), "min_bottle_visible": 0.6}
+        self._layout = sample_layout(scene_type, self.camera, self.contents, rng, **extra)
         self._layout.seed = seed
         self._held = None
         self._world_version = 0
 
     # -- the action space ------------------------------------------------------------------
     def capture(self) -> Frame:
-        from avgcli.drivers.sim.render import RenderStyle, render
+        from avgcli.drivers.sim.render import render
+        from avgcli.drivers.sim.scene import update_boxes
 
         if self._layout is None or self.camera is None:
             raise DriverError("sim: no scene set up; call new_scene() first (avg record --scene)")
         rng = np.random.default_rng(stable_seed(self._scene_seed, "capture", self._world_version))
-        style = RenderStyle.clean() if self.render_style == "clean" else None
-        rgb, depth = render(self._layout, self.camera, rng, style=style)
-        return Frame(rgb=rgb, depth=depth, timestamp=now(), layout=_copy_layout(self._layout))
+        style = self._style()
+        layout = _copy_layout(self._layout)
+        camera = self.camera
+        if style is not None and style.camera_tilt_deg[1] > 0:
+            # The real camera sits a little off the pose the manifest calibrated; its image
+            # (and so the true boxes) come from where it really is.
+            camera = _shifted_camera(camera, style, stable_seed(self._scene_seed, "camera"))
+            update_boxes(layout, camera)
+        rgb, depth = render(layout, camera, rng, style=style)
+        return Frame(rgb=rgb, depth=depth, timestamp=now(), layout=layout)
+
+    def _style(self) -> Any:
+        from avgcli.drivers.sim.render import RenderStyle
+
+        if self.render_style == "clean":
+            return RenderStyle.clean()
+        if self.render_style == "shift":
+            return RenderStyle.shift()
+        return None
 
     def pick(self, target: Target) -> None:
         from avgcli.drivers.sim.scene import remove_object
@@ -245,3 +269,22 @@ def _opt_int(options: dict[str, Any], key: str) -> int | None:
 
 def _copy_layout(layout: Layout) -> Layout:
     return Layout.from_json(layout.to_json())
+
+
+def _shifted_camera(camera: Camera, style: Any, seed: int) -> Camera:
+    """``camera`` rotated by ``style.camera_tilt_deg`` about a random axis through its centre
+    and moved by ``style.camera_shift_m`` in a random direction (both drawn from ``seed``)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    tilt = np.deg2rad(rng.uniform(*style.camera_tilt_deg))
+    rot, _ = cv2.Rodrigues(axis * tilt)
+    step = rng.normal(size=3)
+    step *= rng.uniform(*style.camera_shift_m) / np.linalg.norm(step)
+    t = np.asarray(camera.camera_to_robot, dtype=np.float64)
+    moved = t.copy()
+    moved[:3, :3] = t[:3, :3] @ rot
+    moved[:3, 3] = t[:3, 3] + step
+    return camera.model_copy(update={"camera_to_robot": moved.round(9).tolist()})

@@ -139,6 +139,8 @@ def render(
     if bs > 0.05:
         k = 3 if bs < 0.8 else 2 * math.ceil(3 * bs) + 1
         img = cv2.GaussianBlur(img, (k, k), bs)
+    if st.motion_blur_px[1] > 0:  # drawn only when asked, so other styles keep their streams
+        img = motion_blur(img, float(rng.uniform(*st.motion_blur_px)), float(rng.uniform(0, np.pi)))
     ns = float(rng.uniform(*st.rgb_noise))
     if ns > 0:
         img = cv2.scaleAdd(normal_noise(rng, img.shape), ns, img)
@@ -152,3 +154,17 @@ def render(
             if dec is not None:
                 out = cv2.cvtColor(dec, cv2.COLOR_BGR2RGB)
     return out, simulate_depth(depth, ids, camera, rng, st)
+
+
+def motion_blur(img: np.ndarray, length_px: float, angle: float) -> np.ndarray:
+    """A linear motion blur of ``length_px`` pixels along ``angle`` (radians) of an image
+    ``(H, W, C)`` float32."""
+    if length_px < 1.0:
+        return img
+    k = 2 * math.ceil(length_px / 2) + 1
+    kernel = np.zeros((k, k), np.float32)
+    c = k // 2
+    dx, dy = math.cos(angle) * length_px / 2, math.sin(angle) * length_px / 2
+    cv2.line(kernel, (round(c - dx), round(c - dy)), (round(c + dx), round(c + dy)), 1.0, 1)
+    kernel /= max(float(kernel.sum()), 1e-6)
+    return cv2.filter2D(img, -1, kernel)

@@ -345,10 +345,12 @@ def _choose_landmarks(rng: np.random.Generator, classes: list[str], count: tuple
     return [pool[i] for i in rng.permutation(len(pool))[:n]]
 
 
-def _visibility_ok(layout: Layout, support_id: str | None) -> bool:
+def _visibility_ok(
+    layout: Layout, support_id: str | None, min_bottle: float | None = None
+) -> bool:
     for o in layout.objects:
         if o.cls == BOTTLE:
-            need = _MIN_VISIBLE["bottle"]
+            need = _MIN_VISIBLE["bottle"] if min_bottle is None else min_bottle
         elif o.cls == BOWL:
             need = _MIN_VISIBLE["bowl"]
         elif not o.referable:
@@ -368,6 +370,9 @@ def sample_layout(
     contents: list[str],
     rng: np.random.Generator,
     fill_range: tuple[float, float] = (0.2, 0.8),
+    *,
+    distractors: int = 0,
+    min_bottle_visible: float | None = None,
 ) -> Layout:
     """Draw one scene of ``scene_type`` on the table seen by ``camera``.
 
@@ -381,6 +386,11 @@ def sample_layout(
         contents: content names to draw the bottles' hidden contents from.
         rng: the only source of randomness (same state -> same layout).
         fill_range: bottles' fill fractions are uniform in this range.
+        distractors: drinks cans (``distractor_<k>``, not referable) placed just beside
+            random bottles, bottle look-alikes for the shifted test style; 0 draws nothing, so
+            the default scenes stay as they were.
+        min_bottle_visible: the least visible fraction a bottle may keep (default 0.85);
+            lower lets neighbours hide more of it.
 
     Returns:
         The :class:`Layout` (``seed`` left ``None`` for the caller to set): bottles
@@ -448,6 +458,14 @@ def sample_layout(
                 if anchors and _place_near(b, item, anchors[int(rng.integers(len(anchors)))]):
                     continue
             ok = _place_uniform(b, item)
+        cans = []
+        for k in range(distractors if ok else 0):
+            can = _new("can", f"distractor_{k}", rng, referable=False,
+                       colour=("silver", "red", "white")[int(rng.integers(3))])
+            near = bottles[int(rng.integers(len(bottles)))] if bottles else None
+            placed = near is not None and near in b.objects and _place_near(b, can, near)
+            if placed or _place_uniform(b, can):
+                cans.append(can)
         if not ok:
             continue
         for bot, c in zip(bottles, _contents(rng, contents, n_bottles,
@@ -456,11 +474,11 @@ def sample_layout(
             bot.fill = round(float(rng.uniform(fill_range[0], fill_range[1])), 4)
         layout = Layout(
             scene_type=scene_type.id,
-            objects=[*bottles, *bowls, *marks, *clutter],
+            objects=[*bottles, *bowls, *marks, *clutter, *cans],
             image_size=(camera.width, camera.height),
         )
         update_boxes(layout, camera)
-        if _visibility_ok(layout, support_id):
+        if _visibility_ok(layout, support_id, min_bottle_visible):
             return layout
     raise LayoutError(f"could not arrange scene type {scene_type.id} ({scene_type.name})")
 

@@ -42,6 +42,7 @@ SIZES: dict[str, tuple[float, float, float]] = {
     "block": (0.04, 0.04, 0.040),
     "tape": (0.096, 0.096, 0.025),
     "sponge": (0.10, 0.07, 0.030),
+    "can": (0.066, 0.066, 0.122),  # a drinks can: the shifted style's bottle look-alike
     "_generic": (0.10, 0.08, 0.050),
 }
 
@@ -169,6 +170,13 @@ def _parts_cached(cls: str, length: float, width: float, height: float) -> tuple
             _flat("floor", _circle(0.78 * r), 0.2 * h),
             _flat("inside", _circle(0.92 * r), 0.75 * h, holes=(_circle(0.78 * r),)),
             _flat("rim", _circle(r), h, holes=(_circle(0.92 * r),)),
+        )
+    if cls == "can":
+        r = wy / 2
+        return (
+            _prism("body", _circle(r), 0.0, 0.93 * h),
+            Part("neck", _circle(r), _circle(0.82 * r), 0.93 * h, h),
+            _flat("lid", _circle(0.8 * r), h, holes=(_circle(0.12 * r, cx=0.45 * r),)),
         )
     if cls == "box":
         return (

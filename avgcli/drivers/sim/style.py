@@ -12,6 +12,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 TABLES = ("wood", "cloth", "laminate")
+#: Tables that only the shifted test style draws (never seen in training).
+SHIFT_TABLES = ("tile", "slate")
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,12 @@ class RenderStyle:
         depth_edge_holes: chance that an edge pixel has no reading.
         depth_speckle: chance that any pixel has no reading.
         consistent_scene: draw the table and light from ``layout.seed`` when it is set.
+        motion_blur_px: length of a linear motion blur in a random direction, pixels (0 =
+            none; the camera or the table shaking during the exposure).
+        camera_tilt_deg: the capturing camera's rotation away from its calibrated pose, degrees
+            (applied by the simulator driver; boxes follow the real, shifted camera).
+        camera_shift_m: the capturing camera's offset from its calibrated position, metres.
+        distractors: how many bottle look-alikes (drinks cans) stand near the bottles.
     """
 
     tables: tuple[str, ...] = TABLES
@@ -65,6 +73,10 @@ class RenderStyle:
     depth_edge_holes: float = 0.45
     depth_speckle: float = 0.002
     consistent_scene: bool = True
+    motion_blur_px: tuple[float, float] = (0.0, 0.0)
+    camera_tilt_deg: tuple[float, float] = (0.0, 0.0)
+    camera_shift_m: tuple[float, float] = (0.0, 0.0)
+    distractors: tuple[int, int] = (0, 0)
 
     @classmethod
     def clean(cls) -> RenderStyle:
@@ -75,6 +87,30 @@ class RenderStyle:
             shadows=False, colour_jitter=0.0, blur_sigma=(0.0, 0.0), rgb_noise=(0.0, 0.0),
             jpeg_probability=0.0, depth_noise=(0.0, 0.0), depth_quantum=0.0,
             depth_edge_holes=0.0, depth_speckle=0.0,
+        )
+
+    @classmethod
+    def shift(cls) -> RenderStyle:
+        """Test scenes beyond anything the default style trains on (docs/sim.md, "Vision under
+        a domain shift"): tile and slate tables, harsher and more colourful light, stronger
+        blur plus motion blur, heavier sensor noise and JPEG, a camera 1-3 degrees and
+        0.5-2 cm off its calibrated pose, and 1-3 drinks cans standing close to the bottles."""
+        return cls(
+            tables=SHIFT_TABLES,
+            brightness=(0.55, 1.4),
+            colour_temperature=0.16,
+            gradient=0.45,
+            spotlight=0.5,
+            shadow_strength=(0.3, 0.6),
+            light_elevation_deg=(30.0, 85.0),
+            blur_sigma=(0.4, 1.1),
+            motion_blur_px=(2.0, 6.0),
+            rgb_noise=(3.0, 7.0),
+            jpeg_probability=0.6,
+            jpeg_quality=(45, 80),
+            camera_tilt_deg=(1.0, 3.0),
+            camera_shift_m=(0.005, 0.02),
+            distractors=(1, 3),
         )
 
     def with_(self, **changes: object) -> RenderStyle:

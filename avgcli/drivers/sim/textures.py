@@ -11,18 +11,22 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from avgcli.drivers.sim.style import TABLES, RenderStyle
+from avgcli.drivers.sim.style import SHIFT_TABLES, TABLES, RenderStyle
 
 # --- table textures ------------------------------------------------------------------------
 _TABLE_COLOURS: dict[str, list[tuple[int, int, int]]] = {
     "wood": [(196, 156, 112), (172, 126, 86), (208, 180, 140), (150, 108, 72), (184, 146, 106)],
     "cloth": [(118, 120, 124), (52, 64, 92), (62, 98, 76), (188, 178, 158), (76, 76, 80)],
     "laminate": [(226, 226, 220), (192, 194, 196), (214, 204, 184), (168, 170, 172)],
+    "tile": [(232, 228, 218), (150, 170, 186), (196, 110, 84), (92, 96, 104)],
+    "slate": [(64, 66, 72), (88, 84, 80), (46, 52, 60)],
 }
 _TABLE_CONTRAST: dict[str, tuple[float, float, float]] = {
     "wood": (1.0, 1.15, 1.45),
     "cloth": (1.0, 1.0, 1.0),
     "laminate": (1.0, 1.0, 1.0),
+    "tile": (1.0, 1.0, 1.0),
+    "slate": (1.0, 1.05, 1.1),
 }
 _VARIANTS = 3
 
@@ -35,7 +39,7 @@ def _smooth_noise(rs: np.random.Generator, size: int, cells: tuple[int, int]) ->
 @lru_cache(maxsize=32)
 def _pattern(kind: str, variant: int, size: int) -> np.ndarray:
     """A table brightness pattern ``(size, size)`` float32 around 1 (deterministic, cached)."""
-    rs = np.random.default_rng(9173 + 101 * variant + 7 * TABLES.index(kind))
+    rs = np.random.default_rng(9173 + 101 * variant + 7 * (TABLES + SHIFT_TABLES).index(kind))
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
     if kind == "wood":
         plank = float(rs.uniform(44, 70))
@@ -62,6 +66,17 @@ def _pattern(kind: str, variant: int, size: int) -> np.ndarray:
         if variant == 2:  # a woven check
             check = ((np.floor(xx / 40) + np.floor(yy / 40)) % 2).astype(np.float32)
             p += 0.05 * (check - 0.5)
+    elif kind == "tile":  # square tiles with grout lines, each tile a little different
+        side = float(rs.uniform(28, 44))
+        ti, tj = np.floor(yy / side).astype(int), np.floor(xx / side).astype(int)
+        tone = rs.uniform(-0.08, 0.08, (int(size / side) + 2, int(size / side) + 2))
+        p = 1.0 + tone.astype(np.float32)[ti, tj] + 0.02 * _smooth_noise(rs, size, (8, 8))
+        grout = ((yy % side) < 2.0) | ((xx % side) < 2.0)
+        p[grout] = 0.62
+    elif kind == "slate":  # dark stone: veins and strong speckle
+        veins = np.abs(np.sin(_smooth_noise(rs, size, (4, 4)) * 6.0))
+        fine = rs.standard_normal((size, size)).astype(np.float32)
+        p = 1.0 + 0.12 * (1.0 - veins) + 0.06 * fine + 0.05 * _smooth_noise(rs, size, (16, 16))
     else:  # laminate
         mottle = _smooth_noise(rs, size, (5, 5))
         fine = rs.standard_normal((size, size)).astype(np.float32)
