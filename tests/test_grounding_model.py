@@ -1,4 +1,4 @@
-"""The network's parts: shapes, the paper's equations, box ops, anchors, AP."""
+"""The network's parts: shapes, the paper's equations, box ops, anchors (AP: test_cocoeval.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from avgcli.grounding.boxes import (
-    average_precision,
     box_iou,
     box_right,
     kmeans_anchors,
@@ -110,12 +109,10 @@ def test_box_right_needs_centre_and_iou() -> None:
     assert box_right(pred, true).flatten().tolist() == [True, False]
 
 
-def test_kmeans_anchors_and_ap() -> None:
+def test_kmeans_anchors() -> None:
     wh = np.array([[10, 10]] * 20 + [[50, 40]] * 20, float)
     a = kmeans_anchors(wh, 2)
     assert np.allclose(a, [[10, 10], [50, 40]])
-    assert average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == 1.0
-    assert average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == 0.25
 
 
 def test_select_and_tra_rule() -> None:

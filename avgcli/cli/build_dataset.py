@@ -28,16 +28,31 @@ def command(
         str | None,
         typer.Option("--action", help="Action of the imported clips when the pattern has none."),
     ] = None,
+    import_annotations: Annotated[
+        Path | None,
+        typer.Option(
+            "--import-annotations",
+            help="Labelled COCO file (CVAT, Label Studio, FiftyOne) whose layouts to import "
+            "first (docs/annotate.md).",
+        ),
+    ] = None,
+    images: Annotated[
+        Path | None,
+        typer.Option("--images", help="Folder of its images (default: the file's folder)."),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Build the data set's tables: tables/audio.parquet (and scene tables when available).
 
     Splits are deterministic, grouped by take and stratified by content x action.
+    --import-annotations FILE first writes the layouts of labelled scenes (COCO from CVAT,
+    Label Studio or FiftyOne; checked, nothing written on any error).
     """
     with handle_errors():
         cfg = BuildDatasetConfig(
-            dataset=dataset, import_audio=import_audio, pattern=pattern, action=action
-        )
+            dataset=dataset, import_audio=import_audio, pattern=pattern, action=action,
+            import_annotations=import_annotations, images=images,
+        )  # fmt: skip
         with progress_bar("build-dataset", enabled=not json_) as update:
             result = run_build_dataset(cfg, progress=update, note=lambda s: console.print(s))
         if json_:

@@ -11,6 +11,7 @@ from avgcli.cli import (
     build_dataset,
     drivers,
     eval_offline,
+    export,
     init,
     record,
     run_task,
@@ -53,6 +54,7 @@ app.command("build-dataset")(build_dataset.command)
 app.command("train-audio")(train_audio.command)
 app.command("train-grounding")(train_grounding.command)
 app.command("eval-offline")(eval_offline.command)
+app.command("export")(export.command)
 app.command("run-task")(run_task.command)
 app.command("drivers")(drivers.command)
 

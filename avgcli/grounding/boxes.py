@@ -81,20 +81,3 @@ def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 100) -> n
             break
         centres = new
     return centres[np.argsort(centres.prod(1))]
-
-
-def average_precision(scores: np.ndarray, correct: np.ndarray, n_true: int) -> float:
-    """VOC all-point AP from detection ``scores`` and whether each one matched a true box."""
-    if n_true == 0:
-        return float("nan")
-    order = np.argsort(-scores, kind="stable")
-    tp = np.cumsum(correct[order])
-    fp = np.cumsum(~correct[order])
-    recall = tp / n_true
-    precision = tp / np.maximum(tp + fp, 1e-9)
-    mrec = np.concatenate([[0.0], recall, [1.0]])
-    mpre = np.concatenate([[1.0], precision, [0.0]])
-    for i in range(len(mpre) - 2, -1, -1):
-        mpre[i] = max(mpre[i], mpre[i + 1])
-    idx = np.where(mrec[1:] != mrec[:-1])[0]
-    return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))

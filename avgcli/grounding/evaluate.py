@@ -1,10 +1,11 @@
-"""Target recognition accuracy (TRA) and the candidate head's mAP@0.5 (issue 4 §4).
+"""Target recognition accuracy (TRA) and the candidate head's COCO mAP (issue 4 §4, issue 11).
 
 An instruction counts when its candidate set is right — every bottle the reference admits is
 found and nothing else is taken for one — and its destination is right (or correctly absent).
 A predicted box is right for a true object when its centre lies inside the true box and
-IoU >= 0.5. mAP@0.5 is the VOC all-point average precision of the candidate head, averaged over
-the classes present in the split's true boxes.
+IoU >= 0.5. The candidate head's mAP@[.5:.95] and mAP@0.5 come from pycocotools' ``COCOeval``
+(all box sizes, up to 100 detections per image), averaged over the classes present in the
+split's true boxes; ``None`` when the split has no true box.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import cv2
 import numpy as np
 import torch
 
-from avgcli.grounding.boxes import average_precision, box_iou, box_right
+from avgcli.annotations.cocoeval import coco_map
+from avgcli.grounding.boxes import box_right
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
 from avgcli.grounding.infer import SceneScores, score_scenes, select
 from avgcli.grounding.model import GroundingNet
@@ -51,31 +53,17 @@ def instruction_correct(
     return dest is not None and bool(right[dest, gt_dest])
 
 
-def _map50(dets: list[SceneScores], scenes: SceneSet, n_classes: int) -> float:
-    aps = []
-    for c in range(n_classes):
-        scores, correct, n_true = [], [], 0
-        for s, d in enumerate(dets):
-            gt = scenes.boxes[s][scenes.mask[s] & (scenes.classes[s] == c)]
-            n_true += len(gt)
-            sel = (d.classes == c).nonzero().flatten()
-            if len(sel) == 0:
-                continue
-            iou = box_iou(d.boxes[sel], gt) if len(gt) else torch.zeros(len(sel), 0)
-            taken: set[int] = set()
-            order = d.det_scores[sel].argsort(descending=True).tolist()
-            for j in order:
-                ok = False
-                if iou.shape[1]:
-                    best = int(iou[j].argmax())
-                    if float(iou[j, best]) >= 0.5 and best not in taken:
-                        taken.add(best)
-                        ok = True
-                scores.append(float(d.det_scores[sel][j]))
-                correct.append(ok)
-        if n_true:
-            aps.append(average_precision(np.array(scores), np.array(correct, bool), n_true))
-    return float(np.mean(aps)) if aps else float("nan")
+def candidate_map(dets: list[SceneScores], scenes: SceneSet) -> dict[str, float | None]:
+    """The candidate head's COCO mAP@[.5:.95] (``map``) and mAP@0.5 (``map50``) through
+    pycocotools' ``COCOeval`` (:func:`avgcli.annotations.cocoeval.coco_map`)."""
+    keep = scenes.mask
+    truth = [
+        (scenes.boxes[s][keep[s]].double().numpy(), scenes.classes[s][keep[s]].numpy())
+        for s in range(len(dets))
+    ]
+    found = [(d.boxes.double().numpy(), d.det_scores.double().numpy(), d.classes.numpy())
+             for d in dets]  # fmt: skip
+    return coco_map(truth, found)
 
 
 def evaluate_split(
@@ -89,7 +77,7 @@ def evaluate_split(
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
-    "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
+    "tra_all": x, "map": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
     """
     classes = net.cfg.classes
     scenes = load_scenes(ds, (split,), classes)
@@ -135,7 +123,7 @@ def evaluate_split(
         "tra_heldout_phrasings": frac(held),
         "tra_seen_phrasings": frac(~held),
         "tra_all": frac(np.ones_like(ok)),
-        "map50": _map50(dets, scenes, len(classes)),
+        **candidate_map(dets, scenes),
         "n": {str(t): int((stype == t).sum()) for t in sorted(set(stype.tolist()))},
         "n_heldout": int(held.sum()),
         "split": split,
@@ -182,6 +170,10 @@ def _examples(
     return out
 
 
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
 def draw_example(image: np.ndarray, ex: dict[str, Any]) -> np.ndarray:
     """RGB image with detections (thin grey), candidates (green) and destination (blue)."""
     img = cv2.resize(
@@ -214,7 +206,8 @@ def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
     )
     lines += ["", "| instruction type | TRA |", "|---|---|"]
     lines += [f"| {t} | {v:.3f} |" for t, v in by_type.items()]
-    lines += ["", f"mAP@0.5 of the candidate head: {result['map50']:.3f}", ""]
+    lines += ["", f"Candidate head (COCOeval): mAP@[.5:.95] {_pct(result.get('map'))}, "
+              f"mAP@0.5 {_pct(result.get('map50'))}", ""]  # fmt: skip
     lines += ["Green: candidate bottles; blue: destination; grey: all candidates of the head.", ""]
     for k, ex in enumerate(result.get("examples", [])):
         img = scenes.images[ex["scene"]].permute(1, 2, 0).numpy()

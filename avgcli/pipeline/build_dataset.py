@@ -4,7 +4,9 @@
   importing a lab's own recordings (:mod:`avgcli.audio.importer`);
 * the scene and instruction tables from the scene recordings, through
   ``avgcli.grounding.tables.build_scene_tables`` (skipped with a note while that step is not
-  built in this version).
+  built in this version);
+* ``--import-annotations FILE``: first the layouts of a labelled COCO file
+  (:mod:`avgcli.pipeline.import_annotations`).
 
 With no recordings at all the command stops with one line and writes nothing.
 """
@@ -30,6 +32,8 @@ class BuildDatasetConfig:
     import_audio: Path | None = None
     pattern: str | None = None
     action: str | None = None
+    import_annotations: Path | None = None  # a labelled COCO file (docs/annotate.md)
+    images: Path | None = None  # where its images are (default: the file's folder)
 
 
 def run_build_dataset(
@@ -48,6 +52,20 @@ def run_build_dataset(
         )
     elif cfg.pattern or cfg.action:
         raise UsageError("--pattern and --action go with --import-audio DIR")
+    annotations = None
+    if cfg.import_annotations is not None:
+        from avgcli.pipeline.import_annotations import import_annotations
+
+        annotations = import_annotations(
+            Dataset.open(cfg.dataset), cfg.import_annotations, cfg.images, progress
+        )
+        note(f"imported {annotations['scenes']} labelled scenes ({annotations['matched']} "
+             f"recorded, {annotations['new']} new) from {cfg.import_annotations}")  # fmt: skip
+        for u in annotations["unsupported"]:
+            note(f"scene {u['scene_id']} cannot carry a {u['instruction_type']} instruction: "
+                 f"{u['reason']}")  # fmt: skip
+    elif cfg.images is not None:
+        raise UsageError("--images DIR goes with --import-annotations FILE")
     ds = Dataset.open(cfg.dataset)
     recs = ds.manifest.recordings
     n_audio = sum(r.kind == "audio" for r in recs)
@@ -69,4 +87,7 @@ def run_build_dataset(
     built = {name: ds.manifest.tables[name] for name in tables}
     with ds.transaction() as m:  # merge: models registered meanwhile stay
         m.tables.update(built)
-    return {"dataset": str(ds.root), "tables": tables}
+    result: dict[str, Any] = {"dataset": str(ds.root), "tables": tables}
+    if annotations is not None:
+        result["annotations"] = annotations
+    return result

@@ -1,7 +1,8 @@
 """``avg eval-offline``: the paper's offline experiments in one report.
 
 * ``--audio-only``: Table I (:mod:`avgcli.pipeline.eval_audio`);
-* ``--grounding-only``: TRA per scene type and instruction type, held-out phrasings, mAP@0.5
+* ``--grounding-only``: TRA per scene type and instruction type, held-out phrasings, the
+  candidate head's COCO mAP@[.5:.95] and mAP@0.5 (pycocotools' COCOeval)
   (:func:`avgcli.grounding.evaluate.evaluate_grounding`);
 * no flag: Table I, the grounding metrics and Table III (:mod:`avgcli.pipeline.eval_system`),
   all into one report folder; ``--scene N`` restricts Table III to scene type N.
@@ -117,9 +118,14 @@ def _grounding_markdown(g: dict[str, Any]) -> str:
             "|---|---|---|",
             *rows,
             f"| held-out phrasings | {g['tra_heldout_phrasings']:.1%} | {g.get('n_heldout', '')} |",
-            f"| candidate head mAP@0.5 | {g['map50']:.1%} | |",
+            f"| candidate head mAP@0.5 (COCOeval) | {_pct(g.get('map50'))} | |",
+            f"| candidate head mAP@[.5:.95] (COCOeval) | {_pct(g.get('map'))} | |",
         ]
     )
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.1%}"
 
 
 def _check_keys(out: dict[str, Any]) -> None:

@@ -37,8 +37,8 @@ def run_init(
     m.name = name or folder.resolve().name
     m.recordings = []
     m.tables = {}
+    m.active_models = {}  # first: the manifest refuses an active model that is not in models
     m.models = {}
-    m.active_models = {}
     if image_width is not None:
         m.camera = scaled_camera(m.camera, image_width)
     m.provenance = Provenance(

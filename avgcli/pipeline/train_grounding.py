@@ -86,7 +86,8 @@ def run_train_grounding(
                 path=ds.rel(folder),
                 created=datetime.now(UTC),
                 data_sha256=data_hash,
-                metrics={"val_tra": float(val["tra_all"]), "val_map50": float(val["map50"])},
+                metrics={"val_tra": float(val["tra_all"])}
+                | ({"val_map50": float(val["map50"])} if val["map50"] is not None else {}),
             )
             m.active_models["grounding"] = name
     distributed.barrier(info)

@@ -1,0 +1,1 @@
+"""Annotation files: a data set's scene layouts to and from the formats labelling tools use."""
