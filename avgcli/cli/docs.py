@@ -27,6 +27,8 @@ EXAMPLES: dict[str, list[str]] = {
         "avg build-dataset -d datasets/mine",
         "avg build-dataset -d datasets/ramp --import-audio ../shared/data/ramp-granular "
         "--pattern '{object}_{take}.wav' --action shake",
+        "avg build-dataset -d datasets/lab --import-annotations labelled/annotations.json "
+        "--images labelled/images",
     ],
     "train-audio": [
         "avg train-audio -d datasets/mine                      # our best recipe",
@@ -43,6 +45,10 @@ EXAMPLES: dict[str, list[str]] = {
         "avg eval-offline -d datasets/mine --audio-only",
         "avg eval-offline -d datasets/mine --grounding-only",
         "avg eval-offline -d datasets/mine --scene 3 --json",
+    ],
+    "export": [
+        "avg export -d datasets/lab --format coco --out export/lab --prelabel",
+        "avg export -d datasets/mine --format coco --out export/test --split test --json",
     ],
     "run-task": [
         'avg run-task "Find the bottle with the hawthorn, put it in the left bowl" -d datasets/x',

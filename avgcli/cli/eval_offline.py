@@ -63,7 +63,8 @@ def command(
     """Print the paper's offline tables for a data set's test split and write a report.
 
     Without flags: Table I, the grounding metrics (TRA per scene type, held-out phrasings,
-    mAP@0.5) and Table III (TRA, ARA, OTSR per scene type, via the replay driver), one report.
+    COCO mAP@[.5:.95] and mAP@0.5 via pycocotools) and Table III (TRA, ARA, OTSR per scene
+    type, via the replay driver), one report.
     --audio-only: Table I (rows: contents and Average; columns: all actions, Pitch, Yaw, Roll,
     Shake), with a confusion matrix and a per-action chart. --grounding-only: the grounding
     metrics with example images. --scene N: Table III for scene type N only.

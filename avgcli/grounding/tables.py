@@ -127,7 +127,11 @@ def _scene_rows(ds: Dataset, progress: Progress | None) -> list[dict[str, Any]]:
             progress(i, len(recs), f"scene {rec.id}")
         meta = json.loads(ds.path(rec.sidecar).read_text())
         if meta.get("layout") is None:
-            raise UsageError(f"scene {rec.id} has no layout in {rec.sidecar}; re-record it")
+            raise UsageError(
+                f"scene {rec.id} has no layout in {rec.sidecar}; label it (`avg export "
+                "--prelabel`, a labelling tool, `avg build-dataset --import-annotations FILE`: "
+                "docs/annotate.md) or re-record it"
+            )
         rgb = ds.path(rec.path)
         depth_rel = meta.get("depth") or str(
             Path(rec.path).with_name(Path(rec.path).stem + "_depth.png").as_posix()
