@@ -390,3 +390,37 @@ def test_prelabel_drafts_for_unlabelled_scenes(
                             str(out / "annotations.json")])  # fmt: skip
     assert r.exit_code == 2
     assert "bottle has no contents" in r.output and "annotation" in r.output
+
+
+def test_scene_that_cannot_carry_its_instruction_is_reported(
+    toy: Dataset, exported: Path, tmp_path: Path
+) -> None:
+    doc = cvat_form(json.loads((exported / "annotations.json").read_text()))
+    bowl = next(c["id"] for c in doc["categories"] if c["name"] == "bowl")
+    image = doc["images"][0]  # a type-1 (existence) scene: without bowls, no {dest}
+    assert parse_scene_name(image["file_name"])[0] == 1
+    doc["annotations"] = [a for a in doc["annotations"]
+                          if not (a["image_id"] == image["id"] and a["category_id"] == bowl)]
+    path = tmp_path / "nobowl.json"
+    path.write_text(json.dumps(doc))
+    fresh = tmp_path / "ds"
+    run_init(fresh, toy.root)
+    r = runner.invoke(app, ["build-dataset", "-d", str(fresh), "--import-annotations", str(path),
+                            "--images", str(exported / "images"), "--json"])
+    assert r.exit_code == 0, r.output
+    res = _json(r.stdout)
+    sid = "1/" + Path(image["file_name"]).stem.split("-")[2]
+    unsupported = res["annotations"]["unsupported"]
+    assert {"scene_id": sid, "instruction_type": "existence",
+            "reason": "no bowl that a colour or a left/middle/right word picks out"} in unsupported
+    assert res["tables"]["scenes"]["rows"] == 30  # reported, still in the data set
+    rows = pq.read_table(fresh / "tables" / "instructions.parquet").to_pylist()
+    assert not [x for x in rows if x["scene_id"] == sid]
+    # the others reported are the toy scenes that never had an instruction
+    before = {x["scene_id"] for x in pq.read_table(
+        toy.path(toy.manifest.tables["instructions"].path)).to_pylist()}
+    assert sid in before
+    assert all(u["scene_id"] not in before for u in unsupported if u["scene_id"] != sid)
+    r = runner.invoke(app, ["build-dataset", "-d", str(fresh), "--import-annotations", str(path),
+                            "--images", str(exported / "images")])
+    assert f"scene {sid} cannot carry its existence instruction" in r.output

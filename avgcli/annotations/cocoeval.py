@@ -32,7 +32,8 @@ def coco_documents(
     """The ground-truth COCO document and the detection results list ``COCOeval`` reads."""
     classes = sorted({int(c) for _, cl in truth for c in cl} | {
         int(c) for _, _, cl in detections for c in cl})  # fmt: skip
-    images, anns = [], []
+    images: list[dict[str, Any]] = []
+    anns: list[dict[str, Any]] = []
     for s, (boxes, cl) in enumerate(truth):
         images.append({"id": s})
         for b, c in zip(boxes, cl, strict=True):

@@ -62,7 +62,7 @@ def run_build_dataset(
         note(f"imported {annotations['scenes']} labelled scenes ({annotations['matched']} "
              f"recorded, {annotations['new']} new) from {cfg.import_annotations}")  # fmt: skip
         for u in annotations["unsupported"]:
-            note(f"scene {u['scene_id']} cannot carry a {u['instruction_type']} instruction: "
+            note(f"scene {u['scene_id']} cannot carry its {u['instruction_type']} instruction: "
                  f"{u['reason']}")  # fmt: skip
     elif cfg.images is not None:
         raise UsageError("--images DIR goes with --import-annotations FILE")

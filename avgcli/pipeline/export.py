@@ -148,9 +148,10 @@ def cvat_labels(m: Manifest) -> list[dict[str, Any]]:
 def label_studio_config(m: Manifest) -> str:
     """A Label Studio labelling configuration whose COCO export avg reads back: Label Studio
     drops attributes from COCO, so contents and bowl colour live in the label name
-    (``bottle/<contents>``, ``bowl/<colour>``)."""
+    (``bottle/<contents>``, ``bowl/<colour>``); the plain ``bottle`` and ``bowl`` are the
+    drafts' labels (an import refuses a plain ``bottle``: no contents)."""
     labels = [f"{BOTTLE}/{c}" for c in m.content_names] + [f"{BOWL}/{c}" for c in bowl_colours(m)]
-    labels += [c["name"] for c in categories(m) if c["name"] not in (BOTTLE, BOWL)]
+    labels += [c["name"] for c in categories(m)]  # plain bottle/bowl: the drafts' labels
     body = "\n".join(f"    <Label value={quoteattr(v)}/>" for v in labels)
     return (
         "<View>\n  <Image name=\"image\" value=\"$image\"/>\n"
@@ -183,7 +184,9 @@ def run_export(cfg: ExportConfig, progress: Progress | None = None) -> dict[str,
 
         pre = _Prelabeller(model_dir(ds, "grounding", cfg.model, "--model"))
     cats = categories(m)
-    images, anns, drafts = [], [], []
+    images: list[dict[str, Any]] = []
+    anns: list[dict[str, Any]] = []
+    drafts: list[dict[str, Any]] = []
     n_pre = n_empty = 0
     for i, (rec, meta) in enumerate(recs):
         if progress is not None:

@@ -180,7 +180,7 @@ def _read_new_files(p: _Plan, problems: list[str]) -> tuple[bytes, np.ndarray | 
                         f"the annotation file says {p.scene.width}x{p.scene.height}")  # fmt: skip
         return None
     raw = cv2.imread(str(p.image), cv2.IMREAD_UNCHANGED)
-    if p.image.suffix.lower() == ".png" and raw.ndim == 3 and raw.shape[2] == 3:
+    if p.image.suffix.lower() == ".png" and raw is not None and raw.ndim == 3 and raw.shape[2] == 3:
         png = p.image.read_bytes()
     else:
         png = cv2.imencode(".png", rgb)[1].tobytes()
@@ -207,6 +207,8 @@ def import_annotations(
     m = ds.manifest
     if m.camera is None:
         raise UsageError("the data set has no camera settings; add `camera` to its manifest")
+    if images is not None and not images.is_dir():
+        raise UsageError(f"--images {images}: no such folder")
     doc = read_coco_file(file)
     scenes, problems = parse_coco(doc, m, str(file))
     if not scenes and not problems:
@@ -219,8 +221,6 @@ def import_annotations(
             got = _read_new_files(p, problems)
             if got is not None:
                 loaded[p.scene_id] = got
-    if images is not None and not images.is_dir():
-        problems.insert(0, f"--images {images}: no such folder")
     if problems:
         tail = [f"... and {len(problems) - MAX_LINES} more"] if len(problems) > MAX_LINES else []
         raise UsageError("\n".join(problems[:MAX_LINES] + tail))
