@@ -13,7 +13,8 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from avgcli.annotations.coco import parse_coco, parse_scene_name, read_attributes
+from avgcli.annotations.coco import parse_scene_name
+from avgcli.annotations.coco_parse import parse_coco, read_attributes
 from avgcli.cli.main import app
 from avgcli.grounding.evaluate import evaluate_grounding
 from avgcli.grounding.synthetic import write_toy_scenes

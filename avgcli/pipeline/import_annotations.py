@@ -29,7 +29,8 @@ import cv2
 import numpy as np
 
 from avgcli import __version__
-from avgcli.annotations.coco import CocoScene, fill_positions, parse_coco, parse_scene_name
+from avgcli.annotations.coco import parse_scene_name
+from avgcli.annotations.coco_parse import CocoScene, fill_positions, parse_coco
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_write_bytes, atomic_write_json
 from avgcli.manifest.io import Dataset
