@@ -12,6 +12,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -61,7 +62,9 @@ def set_debug(value: bool) -> None:
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    console.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    # escaped: a message quoting "[x, y, w, h]" or a path with brackets is not rich markup
+    console.print(f"[bold red]error:[/] {escape(message)}", markup=True, highlight=False,
+                  soft_wrap=True)  # fmt: skip
     raise typer.Exit(code)
 
 

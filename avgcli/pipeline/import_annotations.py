@@ -67,7 +67,7 @@ def read_coco_file(path: Path) -> Any:
         raise UsageError(f"{path} is not a text (JSON) file; export COCO from the tool") from None
     except json.JSONDecodeError as e:
         raise UsageError(
-            f"{path} is not valid JSON ({e.msg} at line {e.lineno} column {e.colno}; "
+            f"{path} is not valid JSON ({e.msg}: line {e.lineno} column {e.colno}; "
             "truncated?); export it again"
         ) from None
 
@@ -115,6 +115,7 @@ def _plan(ds: Dataset, scenes: list[CocoScene], images_root: Path) -> tuple[list
     plans: list[_Plan] = []
     problems: list[str] = []
     seen: dict[str, str] = {}
+    missing: list[str] = []
     for sc in scenes:
         if sc.scene_type is None or sc.index is None:
             problems.append(f"{sc.where}: cannot tell its scene; name the file scene-<type>-"
@@ -161,12 +162,15 @@ def _plan(ds: Dataset, scenes: list[CocoScene], images_root: Path) -> tuple[list
             files = _Files(images_root)
         image = files.find(sc.file_name, (st.id, sc.index))
         if image is None:
-            problems.append(f"{sc.where}: image file not found under {images_root} and scene "
-                            f"{sid} is not recorded in {ds.root}; pass --images DIR")  # fmt: skip
+            missing.append(f"{sc.where}: image file not found under {images_root} and scene "
+                           f"{sid} is not recorded in {ds.root}; pass --images DIR")  # fmt: skip
             continue
         plans.append(_Plan(sc, st.id, sc.index, split_s, None, image,  # type: ignore[arg-type]
                            _depth_beside(image, sc, images_root)))  # fmt: skip
-    return plans, problems
+    if len(missing) > 1 and not any(p.rec is None for p in plans):  # one cause: say it once
+        missing = [f"none of the {len(missing)} unrecorded images of the file is under "
+                   f"{images_root} (first: {scenes[0].file_name}); pass --images DIR"]  # fmt: skip
+    return plans, problems + missing
 
 
 def _read_new_files(p: _Plan, problems: list[str]) -> tuple[bytes, np.ndarray | None] | None:
