@@ -425,3 +425,31 @@ def test_scene_that_cannot_carry_its_instruction_is_reported(
     r = runner.invoke(app, ["build-dataset", "-d", str(fresh), "--import-annotations", str(path),
                             "--images", str(exported / "images")])
     assert f"scene {sid} cannot carry its existence instruction" in r.output
+
+
+def test_fill_positions_from_depth_and_table_plane() -> None:
+    import numpy as np
+
+    from avgcli.annotations.coco_parse import fill_positions
+    from avgcli.camera import pixel_to_robot, table_depth
+    from avgcli.layout import Layout, SceneObject
+    from avgcli.manifest.paper import default_camera
+
+    cam = default_camera(128, 128)
+    nan = float("nan")
+    bottle = SceneObject("bottle_0", "bottle", (40.0, 40.0, 60.0, 70.0), (50.0, 55.0),
+                         (nan, nan, nan))
+    bowl = SceneObject("bowl_0", "bowl", (80.0, 10.0, 110.0, 40.0), (95.0, 25.0), (nan, nan, nan))
+    depth = np.full((128, 128), 1.0)
+    depth[45:55, 44:56] = 0.89  # the cap: the top, off the box centre
+    depth[10:40, 80:110] = 0.95
+    fill_positions(Layout(1, [bottle, bowl], image_size=(128, 128)), cam, depth)
+    want = pixel_to_robot(cam, np.array([[49.5, 49.5]]), np.array([0.89]))[0]
+    assert np.allclose(bottle.position, want, atol=1e-9)
+    assert np.allclose(bowl.position, pixel_to_robot(cam, np.array([[95.0, 25.0]]),
+                                                     np.array([0.95]))[0])
+    flat = SceneObject("book_0", "book", (0.0, 0.0, 10.0, 10.0), (5.0, 5.0), (nan, nan, nan))
+    fill_positions(Layout(5, [flat], image_size=(128, 128)), cam, None)
+    d = table_depth(cam, np.array([[5.0, 5.0]]))
+    assert np.allclose(flat.position, pixel_to_robot(cam, np.array([[5.0, 5.0]]), d)[0])
+    assert abs(flat.position[2]) < 1e-9  # on the table plane

@@ -299,11 +299,19 @@ def parse_coco(doc: Any, m: Manifest, source: str) -> tuple[list[CocoScene], lis
     return list(scenes.values()), list(problems)
 
 
+#: Depth band, metres, above which a pixel counts as part of an object's top.
+TOP_BAND = 0.01
+
+
 def fill_positions(layout: Layout, camera: Camera, depth_m: np.ndarray | None) -> None:
-    """Set every NaN ``position`` from the depth image: the median valid depth in the
-    middle third of the object's box at its centre pixel, back-projected to the robot frame;
-    without valid depth (``depth_m`` ``None`` or 0 there) the ray's meeting with the table
-    plane (``z = 0``). ``depth_m``: ``(H, W)`` metres, 0 = invalid."""
+    """Set every NaN ``position`` (the object's top centre, robot frame, metres) from the
+    depth image ``depth_m`` (``(H, W)`` metres along the optical axis, 0 = invalid).
+
+    The top's depth is the 5th percentile of the valid depths inside the box (a bottle's cap,
+    a bowl's rim; a low percentile rather than the minimum, so that a few noisy pixels do not
+    count); its pixel is the centroid of the box's pixels within :data:`TOP_BAND` of that
+    depth (for a bowl, whose top is its widest part, the object's centre). Without valid depth
+    (``depth_m`` ``None`` or 0 there) the centre's ray meets the table plane ``z = 0``."""
     from avgcli.camera import pixel_to_robot, table_depth
 
     for o in layout.objects:
@@ -312,13 +320,17 @@ def fill_positions(layout: Layout, camera: Camera, depth_m: np.ndarray | None) -
         uv = np.array([o.centre], dtype=np.float64)
         d = float("nan")
         if depth_m is not None:
-            x0, y0, x1, y1 = o.box
-            dx, dy = (x1 - x0) / 3, (y1 - y0) / 3
-            patch = depth_m[int(y0 + dy) : max(int(y1 - dy), int(y0 + dy) + 1),
-                            int(x0 + dx) : max(int(x1 - dx), int(x0 + dx) + 1)]  # fmt: skip
+            x0, y0, x1, y1 = (max(round(float(v)), 0) for v in o.box)
+            patch = depth_m[y0 : max(y1, y0 + 1), x0 : max(x1, x0 + 1)]
             valid = patch[patch > 0]
             if valid.size:
-                d = float(np.median(valid))
+                d = float(np.percentile(valid, 5))
+                # the top's own pixels (within TOP_BAND of it): their centroid is the top
+                # centre, which for a tall object seen off-axis is not the box's centre (a
+                # bowl's top is its rim, widest part of the bowl: its box centre is better)
+                if o.cls != BOWL:
+                    rows, cols = np.nonzero((patch > 0) & (patch <= d + TOP_BAND))
+                    uv = np.array([[x0 + cols.mean(), y0 + rows.mean()]])
         if not math.isfinite(d):
             d = float(table_depth(camera, uv)[0])
         p = pixel_to_robot(camera, uv, np.array([d]))[0]
