@@ -294,7 +294,8 @@ def unsupported_scenes(ds: Dataset, plans: list[_Plan]) -> list[dict[str, str]]:
     from avgcli.grounding.instructions import bowl_words, generate_for_scene, templates_for
 
     m = ds.manifest
-    assert m.instructions is not None
+    if m.instructions is None:  # build-dataset says so itself when it builds the tables
+        return []
     out = []
     for p in plans:
         itype = m.scene_type(p.scene_type).instruction_type
