@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ import soundfile as sf
 from avgcli import __version__
 from avgcli.fsio import atomic_write_bytes, atomic_write_json
 from avgcli.manifest.io import Dataset
-from avgcli.manifest.schema import Recording
+from avgcli.manifest.schema import Recording, SplitName
 
 AUDIO_DIR = "raw/audio"
 SCENE_DIR = "raw/scenes"
@@ -46,6 +47,30 @@ def scene_paths(root: Path, scene_type: int, index: int) -> tuple[Path, Path, Pa
         base.parent / f"{base.name}_depth.png",
         base.with_suffix(".json"),
     )
+
+
+def scene_split_indices(
+    total: dict[SplitName, int], count: int | None
+) -> Iterator[tuple[int, SplitName]]:
+    """Scene indices per split. Split s owns a fixed index range, so index i is always the
+    same scene; ``count`` takes a prefix of every range, sized in proportion to the ranges
+    (largest remainder, so the sizes add up to ``count`` exactly)."""
+    splits: list[SplitName] = ["train", "val", "test"]
+    sizes = [total[s] for s in splits]
+    grand = sum(sizes)
+    if count is None or count >= grand:
+        take = sizes
+    else:
+        exact = [count * n / grand for n in sizes]
+        take = [int(x) for x in exact]
+        order = sorted(range(3), key=lambda i: exact[i] - take[i], reverse=True)
+        for i in order[: count - sum(take)]:
+            take[i] += 1
+    start = 0
+    for split, n, k in zip(splits, sizes, take, strict=True):
+        for i in range(start, start + k):
+            yield i, split
+        start += n
 
 
 def audio_id(obj: str, action: str, take: int) -> str:

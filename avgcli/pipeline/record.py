@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ from avgcli.manifest.files import (
     audio_paths,
     reindex,
     scene_paths,
+    scene_split_indices,
     write_scene,
     write_take,
 )
@@ -113,30 +114,6 @@ def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
     if takes < 1:
         raise UsageError(f"--takes {takes} must be at least 1")
     return [_Job("audio", o, t, tuple(actions)) for o in objects for t in range(takes)]
-
-
-def scene_split_indices(
-    total: dict[SplitName, int], count: int | None
-) -> Iterator[tuple[int, SplitName]]:
-    """Scene indices per split. Split s owns a fixed index range, so index i is always the
-    same scene; ``count`` takes a prefix of every range, sized in proportion to the ranges
-    (largest remainder, so the sizes add up to ``count`` exactly)."""
-    splits: list[SplitName] = ["train", "val", "test"]
-    sizes = [total[s] for s in splits]
-    grand = sum(sizes)
-    if count is None or count >= grand:
-        take = sizes
-    else:
-        exact = [count * n / grand for n in sizes]
-        take = [int(x) for x in exact]
-        order = sorted(range(3), key=lambda i: exact[i] - take[i], reverse=True)
-        for i in order[: count - sum(take)]:
-            take[i] += 1
-    start = 0
-    for split, n, k in zip(splits, sizes, take, strict=True):
-        for i in range(start, start + k):
-            yield i, split
-        start += n
 
 
 def plan_scenes(cfg: RecordConfig, m: Manifest) -> list[_Job]:
