@@ -18,6 +18,7 @@ from avgcli.cli.common import (
     print_json,
     progress_bar,
 )
+from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
 
 
 def command(
@@ -58,6 +59,9 @@ def command(
         int | None,
         typer.Option("--limit", help="Table III: at most this many instructions per scene type."),
     ] = None,
+    rrd: RrdOpt = None,
+    view: ViewOpt = False,
+    view_web: ViewWebOpt = False,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -66,7 +70,8 @@ def command(
     mAP@0.5) and Table III (TRA, ARA, OTSR per scene type, via the replay driver), one report.
     --audio-only: Table I (rows: contents and Average; columns: all actions, Pitch, Yaw, Roll,
     Shake), with a confusion matrix and a per-action chart. --grounding-only: the grounding
-    metrics with example images. --scene N: Table III for scene type N only.
+    metrics with example images. --scene N: Table III for scene type N only. --rrd FILE.rrd:
+    the grounding test scenes with predicted and true boxes, right and wrong side by side.
     """
     with handle_errors():
         pin_threads()
@@ -87,8 +92,15 @@ def command(
             method=method,
             limit=limit,
         )
-        with progress_bar("eval-offline", enabled=not json_) as update:
-            result = run_eval_offline(cfg, progress=update)
+        if (rrd is not None or view or view_web) and (audio_only or scene is not None):
+            fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)
+        with recording("avg eval-offline", rrd, view, view_web, blueprint="eval") as session:
+            if session is not None:
+                from avgcli.view.scenes import SceneRecorder
+
+                cfg.observer = SceneRecorder(session.rec, session.rr)
+            with progress_bar("eval-offline", enabled=not json_) as update:
+                result = run_eval_offline(cfg, progress=update)
         md = result.pop("markdown")
         if json_:
             print_json(result)

@@ -16,6 +16,7 @@ from avgcli.cli import (
     run_task,
     train_audio,
     train_grounding,
+    view,
 )
 from avgcli.cli.common import out, set_debug
 
@@ -55,6 +56,7 @@ app.command("train-grounding")(train_grounding.command)
 app.command("eval-offline")(eval_offline.command)
 app.command("run-task")(run_task.command)
 app.command("drivers")(drivers.command)
+app.command("view")(view.command)
 
 
 def main() -> None:

@@ -18,6 +18,7 @@ from avgcli.cli.common import (
     print_json,
     progress_bar,
 )
+from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
 from avgcli.drivers.registry import parse_options
 from avgcli.errors import UsageError
 from avgcli.pipeline.record import RecordConfig, RecordResult, run_record
@@ -72,15 +73,21 @@ def command(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Re-record items that exist.")
     ] = False,
+    rrd: RrdOpt = None,
+    view: ViewOpt = False,
+    view_web: ViewWebOpt = False,
     json_: JsonOpt = False,
 ) -> None:
     """Record audio takes (--object/--action or --all) or scene snapshots (--scene N).
 
-    Finished takes are kept and skipped on re-run; Ctrl-C saves what is done.
+    Finished takes are kept and skipped on re-run; Ctrl-C saves what is done. --rrd FILE.rrd
+    logs each take's waveform, spectrogram and (ur driver) wrist speed for the Rerun viewer.
     """
     with handle_errors():
         if scene is not None and (obj or all_):
             raise UsageError("--scene captures scenes; drop --object/--all or drop --scene")
+        if scene is not None and (rrd is not None or view or view_web):
+            raise UsageError("--rrd/--view log audio takes; drop them with --scene")
         cfg = RecordConfig(
             dataset=dataset,
             objects=list(obj or []),
@@ -95,8 +102,13 @@ def command(
             seed=seed,
             overwrite=overwrite,
         )
-        with progress_bar("record", enabled=True) as update:
-            result = run_record(cfg, progress=update)
+        with recording("avg record", rrd, view, view_web, blueprint="take") as session:
+            if session is not None:
+                from avgcli.view.takes import TakeRecorder
+
+                cfg.observer = TakeRecorder(session.rec, session.rr)
+            with progress_bar("record", enabled=True) as update:
+                result = run_record(cfg, progress=update)
         summary(result)
         if json_:
             print_json(result.to_json())

@@ -20,6 +20,7 @@ from avgcli.cli.common import (
     pin_threads,
     print_json,
 )
+from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
 from avgcli.drivers.registry import parse_options
 from avgcli.pipeline.run_task import RunTaskConfig, RunTaskResult, run_task
 
@@ -86,12 +87,16 @@ def command(
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     seed: SeedOpt = None,
+    rrd: RrdOpt = None,
+    view: ViewOpt = False,
+    view_web: ViewWebOpt = False,
     json_: JsonOpt = False,
 ) -> None:
     """Capture, ground, then pick, listen (yaw, roll, pitch, shake), and place or put back.
 
     Every step is shown and saved as a trace (JSON lines + clips). A driver fault or Ctrl-C
-    puts the bottle back, saves the trace and exits non-zero.
+    puts the bottle back, saves the trace and exits non-zero. --rrd FILE.rrd also records
+    the run for the Rerun viewer as it happens (docs/view.md).
     """
     with handle_errors():
         pin_threads()
@@ -110,7 +115,12 @@ def command(
             threshold=threshold,
             trace_dir=trace,
         )
-        result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
+        with recording("avg run-task", rrd, view, view_web, blueprint="run") as session:
+            if session is not None:
+                from avgcli.view.recorder import RunRecorder
+
+                cfg.observer = RunRecorder(session.rec, session.rr)
+            result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
         if not json_:
             out.print(_table(result))
             if scene in (1, 2) or episodes is None:

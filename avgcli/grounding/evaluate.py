@@ -85,8 +85,12 @@ def evaluate_split(
     split: str = "test",
     batch: int = 16,
     keep_examples: int = 0,
+    observer: Any = None,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
+
+    ``observer.on_instruction(scenes, s, instr, i, scores, cands, dest, correct)``, if given,
+    sees every instruction as it is scored (``eval-offline --rrd``).
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
@@ -122,6 +126,8 @@ def evaluate_split(
                     instr.target[i][: len(scenes.ids[s])],
                     int(instr.dest[i]),
                 )
+                if observer is not None:
+                    observer.on_instruction(scenes, s, instr, i, sc, cands, dest, bool(ok[i]))
     stype = np.array([scenes.scene_types[s] for s in instr.scene.tolist()])
     itype = np.array(instr.types)
     held = np.array(instr.heldout, bool)
@@ -230,7 +236,9 @@ def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict[str, Any]:
+def evaluate_grounding(
+    ds: Dataset, model_dir: Path, report: Any = None, observer: Any = None
+) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
     ``report``: an :class:`avgcli.report.Report` (gets a "Grounding" section, example PNGs and
@@ -242,7 +250,8 @@ def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict
     from avgcli.grounding.train import load_model
 
     net, vocab = load_model(Path(model_dir))
-    result = evaluate_split(ds, net, vocab, "test", keep_examples=2 if report is not None else 0)
+    keep = 2 if report is not None else 0
+    result = evaluate_split(ds, net, vocab, "test", keep_examples=keep, observer=observer)
     if report is not None:
         folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)
         md = report_markdown(ds, result, folder)

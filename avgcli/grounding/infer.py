@@ -12,7 +12,7 @@ highest destination score when the sentence names a bowl, else ``None``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,24 +26,36 @@ from avgcli.grounding.parse import ParsedInstruction, parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.schema import Manifest
 
+#: Detections scoring below this (objectness x class probability) take no part in the
+#: selection (see :func:`select`).
+MIN_DETECTION = 0.5
+
 
 @dataclass
 class GroundedObject:
     """One grounded object. ``box`` ``(x0, y0, x1, y1)`` and ``centre`` ``(u, v)`` in pixels,
-    ``position`` robot-frame ``(x, y, z)`` metres (NaN without depth), ``score`` in [0, 1]."""
+    ``position`` robot-frame ``(x, y, z)`` metres (NaN without depth), ``score`` in [0, 1];
+    ``attention`` the region attention beta over the stride-16 grid ``(H / 16, W / 16)``,
+    averaged over the heads (sums to 1), or None."""
 
     cls: str
     box: tuple[float, float, float, float]
     centre: tuple[float, float]
     position: tuple[float, float, float]
     score: float
+    attention: np.ndarray | None = None
 
 
 @dataclass
 class Grounding:
+    """``detections``: every box of the candidate head that took part (detection score at
+    least ``min_detection``), as ``{"cls", "box", "score", "target", "destination"}`` with
+    the box in pixels and the scores in [0, 1]."""
+
     parsed: ParsedInstruction
     candidates: list[GroundedObject]
     destination: GroundedObject | None
+    detections: list[dict[str, object]] = field(default_factory=list)
 
 
 @dataclass
@@ -54,6 +66,7 @@ class SceneScores:
     det_scores: torch.Tensor  # (N,)
     classes: torch.Tensor  # (N,)
     probs: list[torch.Tensor]  # per expression (N, 2): [target, destination]
+    attention: list[torch.Tensor] | None = None  # per expression (N, heads, h, w), or None
 
 
 @torch.no_grad()
@@ -73,16 +86,22 @@ def score_scenes(
     flat = [t for ts in texts for t in ts]
     img_index = torch.tensor([b for b, ts in enumerate(texts) for _ in ts], dtype=torch.long)
     probs_all = torch.zeros(0, n_max, 2)
+    beta: torch.Tensor | None = None
     if flat:
         tok, lengths = encode_texts(vocab, flat)
-        scores, _ = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes)
+        scores, beta = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes)
         probs_all = scores.sigmoid()
+    h, w = images.shape[-2] // 16, images.shape[-1] // 16  # beta's grid: stride 16
     out, k = [], 0
     for b, (bx, sc, cl) in enumerate(dets):
         n = len(bx)
         probs = [probs_all[k + j, :n] for j in range(len(texts[b]))]
+        att = None
+        if beta is not None and beta.shape[-1] == h * w:
+            heads = beta.shape[2]
+            att = [beta[k + j, :n].reshape(n, heads, h, w) for j in range(len(texts[b]))]
         k += len(texts[b])
-        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs))
+        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs, attention=att))
     return out
 
 
@@ -93,7 +112,7 @@ def select(
     wants_destination: bool,
     single: bool = False,
     threshold: float = 0.5,
-    min_detection: float = 0.5,
+    min_detection: float = MIN_DETECTION,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
@@ -152,7 +171,12 @@ class Grounder:
             raise UsageError(f"depth image must be ({s}, {s}) metres, got {depth.shape}")
 
     def _object(
-        self, scores: SceneScores, i: int, score: float, depth: np.ndarray | None
+        self,
+        scores: SceneScores,
+        i: int,
+        score: float,
+        depth: np.ndarray | None,
+        attention: torch.Tensor | None = None,
     ) -> GroundedObject:
         x0, y0, x1, y1 = (float(v) for v in scores.boxes[i])
         u, v = (x0 + x1) / 2, (y0 + y1) / 2
@@ -174,6 +198,7 @@ class Grounder:
             centre=(u, v),
             position=pos,  # type: ignore[arg-type]
             score=score,
+            attention=None if attention is None else attention[i].mean(0).numpy(),
         )
 
     def ground(self, rgb: np.ndarray, depth: np.ndarray | None, text: str) -> Grounding:
@@ -194,10 +219,23 @@ class Grounder:
             wants_destination=parsed.destination is not None,
             single=parsed.relation is not None,
         )
+        att = scores.attention[0] if scores.attention is not None else None
+        classes = self.net.cfg.classes
+        sure = (scores.det_scores >= MIN_DETECTION).nonzero().flatten().tolist()
         return Grounding(
             parsed=parsed,
-            candidates=[self._object(scores, i, float(probs[i, 0]), depth) for i in cands],
+            candidates=[self._object(scores, i, float(probs[i, 0]), depth, att) for i in cands],
             destination=None
             if dest is None
-            else self._object(scores, dest, float(probs[dest, 1]), depth),
+            else self._object(scores, dest, float(probs[dest, 1]), depth, att),
+            detections=[
+                {
+                    "cls": classes[int(scores.classes[i])],
+                    "box": [round(float(v), 2) for v in scores.boxes[i]],
+                    "score": round(float(scores.det_scores[i]), 4),
+                    "target": round(float(probs[i, 0]), 4),
+                    "destination": round(float(probs[i, 1]), 4),
+                }
+                for i in sure
+            ],
         )

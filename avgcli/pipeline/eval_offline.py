@@ -35,6 +35,7 @@ class EvalOfflineConfig:
     split: str = "test"
     method: str | None = None
     limit: int | None = None
+    observer: Any = None  # sees each grounding test instruction (avgcli.view.scenes)
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -45,6 +46,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--audio-only and --grounding-only exclude each other; pick one")
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
+    if cfg.observer is not None and cfg.audio_only:
+        raise UsageError("--rrd logs the grounding test scenes; it does not go with --audio-only")
+    if cfg.observer is not None and cfg.scene is not None:
+        raise UsageError("--rrd logs the grounding test scenes of all types; drop --scene")
     ds = Dataset.open(cfg.dataset)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     out: dict[str, Any] = {}
@@ -71,7 +76,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
 
         g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
         rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
-        grounding = evaluate_grounding(ds, g_dir, rep)
+        grounding = evaluate_grounding(ds, g_dir, rep, observer=cfg.observer)
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))

@@ -61,6 +61,7 @@ class RecordConfig:
     driver_options: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
     overwrite: bool = False
+    observer: Any = None  # has on_take(sidecar, samples) (e.g. avgcli.view.takes.TakeRecorder)
 
 
 @dataclass
@@ -252,6 +253,7 @@ def _record_take(
     overwrite: bool,
     result: RecordResult,
     partial: list[Path],
+    observer: Any = None,
 ) -> None:
     m = ds.manifest
     fill_rng = np.random.default_rng(stable_seed(seed, "fill", job.key, job.index))
@@ -306,6 +308,8 @@ def _record_take(
         )
         partial.clear()
         result.written.append(rec_id)
+        if observer is not None:  # e.g. the Rerun recorder of `record --rrd`
+            observer.on_take(json.loads(sidecar.read_text()), samples)
         result.audio_seconds += len(samples) / m.audio.sample_rate
 
 
@@ -392,7 +396,9 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             if progress is not None:
                 progress(i, len(jobs), f"{job.key} #{job.index}")
             if job.kind == "audio":
-                _record_take(ds, driver, job, seed, fill, cfg.overwrite, result, partial)
+                _record_take(
+                    ds, driver, job, seed, fill, cfg.overwrite, result, partial, cfg.observer
+                )
             else:
                 _record_scene(ds, driver, job, seed, cfg.overwrite, result, partial)
             if time.perf_counter() - last_save > SAVE_EVERY_S:

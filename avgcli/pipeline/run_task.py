@@ -27,7 +27,7 @@ from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
 from avgcli.task.episode import EpisodeResult, Truth, judge, run_episode
 from avgcli.task.listen import ActiveListen, FullListen, ListenPolicy, NoAudio
-from avgcli.task.trace import Trace
+from avgcli.task.trace import Trace, TraceObserver
 from avgcli.task.truth import truth_from_instruction, truth_from_text
 
 POLICIES = ("audio-visual", "no-audio", "active")
@@ -49,6 +49,7 @@ class RunTaskConfig:
     grounding_model: Path | None = None
     threshold: float | None = None
     trace_dir: Path | None = None
+    observer: TraceObserver | None = None  # sees every trace line (e.g. avgcli.view's recorder)
 
 
 @dataclass
@@ -185,8 +186,9 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
         "seed": seed,
         "scene": cfg.scene,
         "episodes": n_episodes,
+        "contents": m.content_names,  # the order of the posteriors in `classify` steps
     }
-    with Trace(folder, meta) as trace:
+    with Trace(folder, meta, cfg.observer) as trace:
         try:
             driver.connect()
             driver.configure(

@@ -155,6 +155,7 @@ def run_episode(
             parsed=parsed.to_json() if hasattr(parsed, "to_json") else str(parsed),
             candidates=[_obj_json(c) for c in grounding.candidates],
             destination=_obj_json(grounding.destination) if grounding.destination else None,
+            detections=getattr(grounding, "detections", None),  # every box, for the viewer
         )
     try:
         _execute(driver, grounding, listener, actions, rng, trace, layout, result)
@@ -214,6 +215,9 @@ def _execute(
             actions=heard.actions,
             p_target=heard.p_target,
             prior_target=heard.prior_target,
+            posteriors=heard.posteriors,  # per clip, in the order of `actions`
+            beliefs=heard.beliefs or None,
+            gains=heard.gains or None,
         )
         return heard
 
@@ -318,10 +322,14 @@ def judge(result: EpisodeResult, truth: Truth, layout_after: Layout | None) -> b
 
 
 def _obj_json(obj: Any) -> dict[str, Any]:
-    return {
+    d = {
         "cls": getattr(obj, "cls", None),
         "box": [round(float(v), 2) for v in obj.box],
         "centre": [round(float(v), 2) for v in obj.centre],
         "position": [round(float(v), 4) for v in obj.position],
         "score": round(float(getattr(obj, "score", 0.0)), 4),
     }
+    att = getattr(obj, "attention", None)
+    if att is not None:  # region attention (h, w), for the viewer
+        d["attention"] = np.round(np.asarray(att, dtype=np.float64), 4).tolist()
+    return d

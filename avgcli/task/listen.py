@@ -51,6 +51,8 @@ class Heard:
     posteriors: list[list[float]] = field(default_factory=list)  # per clip
     p_target: float | None = None
     prior_target: float | None = None  # P(target) before the first clip (active policy)
+    beliefs: list[list[float]] = field(default_factory=list)  # active: belief after each clip
+    gains: list[dict[str, float]] = field(default_factory=list)  # active: EIG before each action
 
     def likelihood_ratio(self) -> float | None:
         """What the clips said about "target": posterior odds / prior odds (``None`` when
@@ -169,8 +171,11 @@ class ActiveListen:
         left = list(self.actions)
         done: list[str] = []
         posts: list[list[float]] = []
+        beliefs: list[list[float]] = []
+        eigs: list[dict[str, float]] = []
         while left:
             gains = [self.expected_gain(belief, a, t) for a in left]
+            eigs.append({a: round(g, 5) for a, g in zip(left, gains, strict=True)})
             action = left.pop(int(np.argmax(gains)))
             post = self.classifier.predict_proba([perform(action)], self.sr)[0]
             done.append(action)
@@ -182,6 +187,7 @@ class ActiveListen:
             else:
                 belief = belief * self.confusions[action][:, int(np.argmax(post))]
             belief /= belief.sum()
+            beliefs.append(belief.round(4).tolist())
             if belief[t] >= self.threshold or belief[t] <= 1 - self.threshold:
                 break
         # The answer is the belief's arg-max, as the paper's rule decides: after an early stop
@@ -190,7 +196,7 @@ class ActiveListen:
         # turned away true targets that fusion would have taken (12 classes: the arg-max
         # can sit well below 0.5).
         decided = self.classifier.classes[int(np.argmax(belief))]
-        return Heard(decided, decided == target, done, posts, float(belief[t]), p0)
+        return Heard(decided, decided == target, done, posts, float(belief[t]), p0, beliefs, eigs)
 
 
 class NoAudio:

@@ -9,6 +9,10 @@ Layout of a trace folder (``<dataset>/traces/<run>/``)::
 Each line is flushed as it is written, so a crash or Ctrl-C leaves a complete trace up to the
 last step; the sidecars use the same fields as ``avg record`` so a run can be built into a data
 set later.
+
+An optional :class:`TraceObserver` (e.g. the Rerun recorder of :mod:`avgcli.view`) sees every
+line as it is written, with the arrays the line refers to; a failing observer is switched off
+(noted in the trace as a ``view_error`` step) and never stops the run.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -27,16 +31,27 @@ import soundfile as sf
 from avgcli.fsio import atomic_write_bytes, atomic_write_json
 
 
+class TraceObserver(Protocol):
+    """Sees each trace line as written. ``data`` holds what the line stores in files:
+    ``rgb`` (H, W, 3) uint8 and ``depth`` (H, W) float metres for a capture; ``samples``
+    (n,) float32 in [-1, 1], ``sample_rate`` Hz and the clip's ``meta`` for a perform."""
+
+    def on_step(self, line: dict[str, Any], data: dict[str, Any]) -> None: ...
+
+
 class Trace:
     """Append-only run log. Use as a context manager so the file is closed on any exit."""
 
-    def __init__(self, folder: Path, meta: dict[str, Any]) -> None:
+    def __init__(
+        self, folder: Path, meta: dict[str, Any], observer: TraceObserver | None = None
+    ) -> None:
         self.folder = folder
         folder.mkdir(parents=True, exist_ok=True)
         self.path = folder / "trace.jsonl"
         self._f = open(self.path, "a", encoding="utf-8")  # closed in close()
         self.episode = 0
         self._clip_n = 0
+        self.observer = observer
         self.step("start", **meta)
 
     def __enter__(self) -> Trace:
@@ -53,11 +68,22 @@ class Trace:
         """Write one step. Images (``rgb``, ``depth`` arrays) go to ``frames/`` instead."""
         rgb = fields.pop("rgb", None)
         depth = fields.pop("depth", None)
+        data: dict[str, Any] = {}
         if rgb is not None:
             fields["frame"] = self._frame(rgb, depth)
+            data = {"rgb": rgb, "depth": depth}
+        self._write(kind, fields, data)
+
+    def _write(self, kind: str, fields: dict[str, Any], data: dict[str, Any]) -> None:
         line = {"t": round(time.time(), 3), "episode": self.episode, "step": kind, **fields}
         self._f.write(json.dumps(line, default=_json_default) + "\n")
         self._f.flush()
+        if self.observer is not None:
+            try:
+                self.observer.on_step(line, data)
+            except Exception as e:  # the viewer must never stop the robot
+                self.observer = None
+                self._write("view_error", {"message": f"{type(e).__name__}: {e}"}, {})
 
     def clip(self, action: str, samples: np.ndarray, sample_rate: int, meta: dict[str, Any]) -> str:
         """Store a heard clip as FLAC + sidecar; returns its path relative to the trace."""
@@ -81,7 +107,8 @@ class Trace:
             },
         )
         rel = flac.relative_to(self.folder).as_posix()
-        self.step("perform", action=action, clip=rel)
+        data = {"samples": samples, "sample_rate": sample_rate, "meta": meta}
+        self._write("perform", {"action": action, "clip": rel}, data)
         return rel
 
     def _frame(self, rgb: np.ndarray, depth: np.ndarray | None) -> str:
