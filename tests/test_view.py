@@ -210,7 +210,7 @@ def oracle(monkeypatch: pytest.MonkeyPatch) -> None:
             ]
             dets = [{"cls": o.cls, "box": list(o.box), "score": 0.8, "target": 0.9,
                      "destination": 0.1} for o in objs]  # fmt: skip
-            return dataclasses.replace(g, candidates=cands, detections=dets)
+            return infer.Grounding(g.parsed, cands, g.destination, dets)
 
     monkeypatch.setattr(SimDriver, "capture", spying_capture)
     monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
