@@ -9,12 +9,22 @@ import numpy as np
 from avgcli.view.paths import X_PER_S, Y_PER_UNIT
 
 
-def waveform_strip(samples: np.ndarray, sample_rate: int, columns: int = 1000) -> np.ndarray:
+def peak(samples: np.ndarray) -> float:
+    """The largest |sample| (0 for an empty clip)."""
+    y = np.asarray(samples, dtype=np.float32).reshape(-1)
+    return float(np.abs(y).max()) if y.size else 0.0
+
+
+def waveform_strip(
+    samples: np.ndarray, sample_rate: int, columns: int = 1000, scale: float | None = None
+) -> np.ndarray:
     """A min/max envelope of ``samples`` (n,) as a zig-zag line ``(2 * k, 2)`` in plot units:
-    x = ``X_PER_S`` per second from the clip start, y = ``-Y_PER_UNIT`` x amplitude (y down)."""
+    x = ``X_PER_S`` per second from the clip start, y = ``-Y_PER_UNIT`` x amplitude / ``scale``
+    (y down; ``scale`` 1 = full scale, :func:`peak` to fill the plot)."""
     y = np.asarray(samples, dtype=np.float32).reshape(-1)
     if y.size == 0:
         return np.zeros((0, 2), np.float32)
+    y = y / (scale if scale else 1.0)
     k = max(1, min(columns, y.size))
     edges = np.linspace(0, y.size, k + 1).astype(int)
     lo = np.minimum.reduceat(y, edges[:-1])

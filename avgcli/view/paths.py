@@ -28,7 +28,7 @@ TARGET = "camera/rgb/target"  # Boxes2D: the bottle being picked now
 ATTENTION = "camera/rgb/attention"  # Image RGBA: region attention of the shown object
 PLACE = "camera/rgb/place"  # Points2D: where the bottle was placed
 AUDIO = "audio"
-WAVEFORM = "audio/waveform"  # LineStrips2D: one per clip (x 500/s, y 100 per full scale)
+WAVEFORM = "audio/waveform"  # LineStrips2D: one per clip (x 500/s, y 100 per clip peak)
 SPECTROGRAM = "audio/spectrogram"  # Image: log-mel, low frequencies at the bottom
 LISTEN = "listen"
 POSTERIOR = "listen/posterior"  # BarChart over the contents, one per clip
@@ -43,7 +43,7 @@ RUN = "task/run"  # TextDocument (static): the run's settings
 
 # -- avg record -----------------------------------------------------------------------------
 TAKE_PLOT = "take/plot"
-TAKE_WAVEFORM = "take/plot/waveform"  # LineStrips2D, x 500 per second, y 100 per full scale
+TAKE_WAVEFORM = "take/plot/waveform"  # LineStrips2D, x 500 per second, y 100 per clip peak
 TAKE_WRIST = "take/plot/wrist_speed"  # LineStrips2D, same x; y 100 per peak speed
 TAKE_MOTION = "take/plot/motion"  # LineStrips2D: motion_start / motion_end markers
 TAKE_SPECTROGRAM = "take/spectrogram"  # Image

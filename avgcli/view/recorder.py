@@ -48,7 +48,9 @@ def run_blueprint(rr: Any) -> Any:
                 rrb.TextDocumentView(origin=P.DECISION, name="decision"),
                 rrb.TextLogView(origin=P.EVENTS, name="steps"),
             ),
+            column_shares=[1.0, 1.0, 1.2],
         ),
+        rrb.TimePanel(timeline=P.STEP, state="collapsed"),
         collapse_panels=True,
     )
 
@@ -92,7 +94,10 @@ class RunRecorder:
         level = "ERROR" if kind in ("error", "view_error") or kind.endswith("_failed") else "INFO"
         self._log(P.EVENTS, self.rr.TextLog(text.rstrip(": ,"), level=level))
 
-    def _boxes(self, path: str, objs: list[dict[str, Any]], colour: Any, labels: list[str]) -> None:
+    def _boxes(
+        self, path: str, objs: list[dict[str, Any]], colour: Any, labels: list[str],
+        show: bool = True,
+    ) -> None:  # fmt: skip
         if not objs:
             self._log(path, self.rr.Clear(recursive=False))
             return
@@ -103,6 +108,7 @@ class RunRecorder:
                 array_format=self.rr.Box2DFormat.XYXY,
                 colors=[colour] * len(objs),
                 labels=labels,
+                show_labels=show,
             ),
         )
 
@@ -155,13 +161,14 @@ class RunRecorder:
             GREY,
             [f"{d['cls']} {d['score']:.2f} (t {d['target']:.2f}, d {d['destination']:.2f})"
              for d in dets],
+            show=False,  # on hover: the candidates' labels stay readable
         )  # fmt: skip
         self._cands = line.get("candidates") or []
         self._boxes(
             P.CANDIDATES,
             self._cands,
             GREEN,
-            [f"#{k} target {c['score']:.2f}" for k, c in enumerate(self._cands)],
+            [f"#{k} {c['score']:.2f}" for k, c in enumerate(self._cands)],
         )
         self._dest = line.get("destination")
         dest = [self._dest] if self._dest else []
@@ -182,8 +189,9 @@ class RunRecorder:
         samples, sr = data.get("samples"), data.get("sample_rate")
         if samples is None or not sr:
             return
-        label = f"{line.get('action')} ({len(samples) / sr:.2f} s)"
-        strip = draw.waveform_strip(samples, int(sr))
+        pk = draw.peak(samples)
+        label = f"{line.get('action')} ({len(samples) / sr:.2f} s, peak {pk:.3f})"
+        strip = draw.waveform_strip(samples, int(sr), scale=pk or None)
         self._log(P.WAVEFORM, self.rr.LineStrips2D([strip], labels=[label], colors=[GREEN]))
         self._log(P.SPECTROGRAM, self.rr.Image(draw.spectrogram_image(samples, int(sr))))
 

@@ -37,6 +37,7 @@ def eval_blueprint(rr: Any) -> Any:
             ),
             row_shares=[3, 1],
         ),
+        rrb.TimePanel(timeline=P.INSTRUCTION_INDEX, state="collapsed"),
         collapse_panels=True,
     )
 

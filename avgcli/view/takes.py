@@ -31,6 +31,7 @@ def take_blueprint(rr: Any) -> Any:
                 rrb.TextLogView(origin=P.TAKE_INFO, name="takes"),
             ),
         ),
+        rrb.TimePanel(timeline=P.TAKE, state="collapsed"),
         collapse_panels=True,
     )
 
@@ -55,8 +56,10 @@ class TakeRecorder:
             timestamp=float(started) if isinstance(started, int | float) else time.time(),
         )
         label = str(sidecar.get("id", self.n))
-        rec.log(P.TAKE_WAVEFORM, rr.LineStrips2D([draw.waveform_strip(samples, sr)],
-                                                 labels=[label], colors=[SOUND]))  # fmt: skip
+        pk = draw.peak(samples)
+        strip = draw.waveform_strip(samples, sr, scale=pk or None)
+        rec.log(P.TAKE_WAVEFORM, rr.LineStrips2D([strip], labels=[f"{label} (peak {pk:.3f})"],
+                                                 colors=[SOUND]))  # fmt: skip
         rec.log(P.TAKE_SPECTROGRAM, rr.Image(draw.spectrogram_image(samples, sr)))
         info = f"{label}: {len(samples) / sr:.2f} s, fill {sidecar.get('fill')}"
         wrist = meta.get("wrist_speed")
