@@ -72,8 +72,14 @@ def recording(
         session.close(ok=ok)
         if ok and rrd is not None:
             console.print(f"recording: {rrd}  (open it: rerun {rrd})", markup=False)
-    if ok:
-        session.serve()
+    if ok and session.view == "web":
+        import click
+
+        ctx = click.get_current_context(silent=True)
+        if ctx is not None:  # keep serving once the command has printed its results
+            ctx.call_on_close(session.serve)
+        else:
+            session.serve()
 
 
 def command(
