@@ -73,13 +73,9 @@ def recording(
         if ok and rrd is not None:
             console.print(f"recording: {rrd}  (open it: rerun {rrd})", markup=False)
     if ok and session.view == "web":
-        import click
+        import atexit
 
-        ctx = click.get_current_context(silent=True)
-        if ctx is not None:  # keep serving once the command has printed its results
-            ctx.call_on_close(session.serve)
-        else:
-            session.serve()
+        atexit.register(session.serve)  # keep serving once the command has printed its results
 
 
 def command(

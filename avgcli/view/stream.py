@@ -11,6 +11,7 @@ viewer on this machine and prints its address; :meth:`Session.serve` then keeps 
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 import uuid
 from collections.abc import Callable
@@ -25,7 +26,8 @@ from avgcli.view import import_rerun
 VIEWS = ("native", "web")
 GRPC_PORT = 9876  # the Rerun defaults; the web viewer listens on this machine only
 WEB_PORT = 9090
-#: How long ``--view-web`` keeps serving after the run unless stopped with Ctrl-C.
+#: How long ``--view-web`` keeps serving after the run unless stopped with Ctrl-C
+#: (``AVG_VIEW_SERVE_S`` overrides).
 SERVE_S = 3600.0
 
 
@@ -98,10 +100,12 @@ class Session:
                 self._file.__exit__(RuntimeError, RuntimeError("aborted"), None)
             self._file = None
 
-    def serve(self, seconds: float = SERVE_S) -> None:
+    def serve(self, seconds: float | None = None) -> None:
         """Keep the web viewer's data served until Ctrl-C or ``seconds`` pass."""
         if self.view != "web":
             return
+        if seconds is None:
+            seconds = float(os.environ.get("AVG_VIEW_SERVE_S", SERVE_S))
         self._say(
             f"serving the recording for the web viewer; Ctrl-C to stop (at most {seconds:.0f} s)"
         )
