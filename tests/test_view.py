@@ -334,6 +334,61 @@ def test_record_rrd_logs_each_take_with_the_wrist_speed(
     assert [round(p[0], 3) for p in peaks] == [3.0, 3.0]  # rad/s, from the clip's meta
 
 
+def test_avg_view_of_a_handmade_trace_with_attention_and_wrist_speed(tmp_path: Path) -> None:
+    """A trace as any driver writes it (here by hand, as the ur driver would: clip meta with
+    the wrist speed), converted by `avg view`: every line lands at its step."""
+    need_rerun()
+    contents = ["pill", "oyster"]
+    att = np.zeros((16, 16))
+    att[2:4, 2:4] = 0.25
+    bottle = {"cls": "bottle", "box": [10, 10, 40, 60], "centre": [25, 35],
+              "position": [0.1, 0.2, 0.0], "score": 0.9, "attention": att.tolist()}  # fmt: skip
+    bowl = {**bottle, "cls": "bowl", "box": [100, 100, 160, 160], "attention": None}
+    sr = 16000
+    folder = tmp_path / "trace"
+    with Trace(folder, {"policies": ["active"], "driver": "ur", "contents": contents}) as t:
+        t.begin_episode(0, policy="active", text="Find the bottle with the pill.")
+        t.step("capture", rgb=np.full((256, 256, 3), 90, np.uint8),
+               depth=np.full((256, 256), 0.8, np.float32))  # fmt: skip
+        t.step("ground", parsed={"type": "existence", "content": "pill"}, candidates=[bottle],
+               destination=bowl, detections=[{"cls": "bottle", "box": bottle["box"],
+               "score": 0.8, "target": 0.9, "destination": 0.1}])  # fmt: skip
+        t.step("pick", candidate=0, pixel=[25, 35], position=[0.1, 0.2, 0.0])
+        meta = {"motion_start": 0.2, "motion_end": 0.8,
+                "wrist_speed": [[0.0, 0.0], [0.5, 3.1], [1.0, 0.0]]}  # fmt: skip
+        for a in ("yaw", "shake"):
+            t.clip(a, np.random.default_rng(0).normal(0, 0.1, sr).astype(np.float32), sr, meta)
+        t.step("classify", candidate=0, decided="pill", is_target=True, actions=["yaw", "shake"],
+               p_target=0.97, prior_target=0.5, posteriors=[[0.8, 0.2], [0.9, 0.1]],
+               beliefs=[[0.8, 0.2], [0.97, 0.03]],
+               gains=[{"yaw": 0.3, "shake": 0.2}, {"shake": 0.1}])  # fmt: skip
+        t.step("place", candidate=0, pixel=[130, 130])
+        t.step("result", policy="active", success=True, sound_actions=2, error=None)
+    rrd = tmp_path / "h.rrd"
+    v = _avg("view", str(folder), "--rrd", str(rrd))
+    assert v["steps"]["perform"] == 2
+    s = _summary(rrd)
+    # start 0, episode 1, capture 2, ground 3, pick 4, perform 5 and 6, classify 7, place 8
+    assert _steps(s, P.RGB) == [2] and _steps(s, P.DEPTH) == [2]
+    assert _steps(s, P.ATTENTION) == [3, 4, 8]  # the best candidate, the picked one, the bowl
+    assert _steps(s, P.CAMERA) == [1]  # the episode clears camera/ (recursively)
+    assert _steps(s, P.WAVEFORM) == [5, 6] and _steps(s, P.WAVEFORM_WRIST) == [5, 6]
+    assert _steps(s, P.WAVEFORM_MOTION) == [5, 6]
+    assert _steps(s, P.POSTERIOR) == [5, 6] and _steps(s, f"{P.POSTERIOR_BY}/oyster") == [5, 6]
+    assert _steps(s, P.P_TARGET) == [5, 6]
+    assert _steps(s, f"{P.EIG}/yaw") == [5] and _steps(s, f"{P.EIG}/shake") == [5, 6]
+    assert _steps(s, P.SUCCESS) == [9] and _rows(s, P.EVENTS) == 10
+    from rerun.chunk import RrdReader
+
+    p_target = [
+        v[0]
+        for ch in RrdReader(str(rrd)).store().stream()
+        if str(ch.entity_path) == "/" + P.P_TARGET
+        for v in ch.to_record_batch().column("Scalars:scalars").to_pylist()
+    ]
+    assert p_target == [0.8, 0.97]  # the belief in the referred contents (pill) after each clip
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

@@ -15,6 +15,7 @@ import numpy as np
 
 from avgcli.view import draw
 from avgcli.view import paths as P
+from avgcli.view.takes import log_motion
 
 GREY, GREEN, BLUE, YELLOW, RED = (
     (170, 170, 170),
@@ -194,6 +195,7 @@ class RunRecorder:
         strip = draw.waveform_strip(samples, int(sr), scale=pk or None)
         self._log(P.WAVEFORM, self.rr.LineStrips2D([strip], labels=[label], colors=[GREEN]))
         self._log(P.SPECTROGRAM, self.rr.Image(draw.spectrogram_image(samples, int(sr))))
+        log_motion(self.rec, self.rr, data.get("meta") or {}, P.WAVEFORM_WRIST, P.WAVEFORM_MOTION)
 
     def _on_classify(self, line: dict[str, Any], data: dict[str, Any]) -> None:
         posts = line.get("posteriors") or []

@@ -62,27 +62,49 @@ class TakeRecorder:
                                                  colors=[SOUND]))  # fmt: skip
         rec.log(P.TAKE_SPECTROGRAM, rr.Image(draw.spectrogram_image(samples, sr)))
         info = f"{label}: {len(samples) / sr:.2f} s, fill {sidecar.get('fill')}"
-        wrist = meta.get("wrist_speed")
-        if wrist:
-            pairs = np.asarray(wrist, np.float64).reshape(-1, 2)
-            peak = float(np.max(np.abs(pairs[:, 1]))) if len(pairs) else 0.0
-            rec.log(P.TAKE_WRIST, rr.LineStrips2D([draw.series_strip(pairs, peak or None)],
-                                                  labels=[f"wrist {peak:.2f} rad/s"],
-                                                  colors=[WRIST]))  # fmt: skip
+        peak = log_motion(rec, rr, meta, P.TAKE_WRIST, P.TAKE_MOTION)
+        if peak is not None:
             rec.log(P.TAKE_PEAK, rr.Scalars(peak))
             info += f", peak wrist speed {peak:.2f} rad/s"
-        else:
-            rec.log(P.TAKE_WRIST, rr.Clear(recursive=False))
-        marks = [(k, meta[k]) for k in ("motion_start", "motion_end") if _num(meta.get(k))]
+        marks = [float(meta[k]) for k in ("motion_start", "motion_end") if _num(meta.get(k))]
         if marks:
-            rec.log(P.TAKE_MOTION, rr.LineStrips2D([draw.marker(float(t)) for _, t in marks],
-                                                   labels=[k for k, _ in marks],
-                                                   colors=[MOTION] * len(marks)))  # fmt: skip
-            info += ", motion " + " - ".join(f"{float(t):.2f} s" for _, t in marks)
-        else:
-            rec.log(P.TAKE_MOTION, rr.Clear(recursive=False))
+            info += ", motion " + " - ".join(f"{t:.2f} s" for t in marks)
         rec.log(P.TAKE_INFO, rr.TextLog(info))
         self.n += 1
+
+
+def log_motion(rec: Any, rr: Any, meta: dict[str, Any], wrist: str, motion: str) -> float | None:
+    """The clip meta's wrist speed (``wrist_speed`` pairs) and motion window (``motion_start``,
+    ``motion_end``) as lines on the waveform's time axis; returns the peak speed (rad/s), or
+    None when the meta has no (readable) ``wrist_speed``."""
+    pairs = _pairs(meta.get("wrist_speed"))
+    peak = None
+    if pairs is not None and len(pairs):
+        peak = float(np.max(np.abs(pairs[:, 1])))
+        strip = draw.series_strip(pairs, peak or None)
+        label = f"wrist {peak:.2f} rad/s"
+        rec.log(wrist, rr.LineStrips2D([strip], labels=[label], colors=[WRIST]))
+    else:
+        rec.log(wrist, rr.Clear(recursive=False))
+    marks = [(k, float(meta[k])) for k in ("motion_start", "motion_end") if _num(meta.get(k))]
+    if marks:
+        rec.log(motion, rr.LineStrips2D([draw.marker(t) for _, t in marks],
+                                        labels=[k for k, _ in marks],
+                                        colors=[MOTION] * len(marks)))  # fmt: skip
+    else:
+        rec.log(motion, rr.Clear(recursive=False))
+    return peak
+
+
+def _pairs(v: Any) -> np.ndarray | None:
+    """``[[t_s, rad_per_s], ...]`` as an (n, 2) array; None when absent or malformed."""
+    if not v:
+        return None
+    try:
+        a = np.asarray(v, np.float64)
+    except (TypeError, ValueError):
+        return None
+    return a if a.ndim == 2 and a.shape[1] == 2 and np.isfinite(a).all() else None
 
 
 def _num(v: Any) -> bool:
