@@ -207,10 +207,12 @@ class RunRecorder:
                 p = np.asarray(posts[k], np.float64)
                 self._log(P.POSTERIOR, self.rr.BarChart(p))
                 for j, v in enumerate(p):
-                    self._log(f"{P.POSTERIOR_BY}/{self._label(j)}", self.rr.Scalars(float(v)))
+                    part = self.rr.escape_entity_path_part(self._label(j))
+                    self._log(f"{P.POSTERIOR_BY}/{part}", self.rr.Scalars(float(v)))
             if k < len(gains):
                 for action, g in gains[k].items():
-                    self._log(f"{P.EIG}/{action}", self.rr.Scalars(float(g)))
+                    part = self.rr.escape_entity_path_part(str(action))
+                    self._log(f"{P.EIG}/{part}", self.rr.Scalars(float(g)))
         target = self._target
         if target is not None:
             for k, step in enumerate(self._clip_steps[: len(beliefs)]):
