@@ -18,6 +18,7 @@ from avgcli.cli import (
     run_task,
     train_audio,
     train_grounding,
+    view,
 )
 from avgcli.cli.common import out, set_debug
 
@@ -59,6 +60,7 @@ app.command("export")(export.command)
 app.command("run-task")(run_task.command)
 app.command("drivers")(drivers.command)
 app.command("calibrate")(calibrate.command)
+app.command("view")(view.command)
 
 
 def main() -> None:

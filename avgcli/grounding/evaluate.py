@@ -64,11 +64,14 @@ def evaluate_split(
     batch: int = 16,
     keep_examples: int = 0,
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
+    observer: Any = None,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
 
     ``scored``, when given, receives every instruction's scores keyed by (scene id, text):
     ``(the scene's SceneScores, the expression's index in it)``, for Table III to reuse.
+    ``observer.on_instruction(scenes, s, instr, i, scores, cands, dest, correct)``, if given,
+    sees every instruction as it is scored (``eval-offline --rrd``).
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
@@ -106,6 +109,8 @@ def evaluate_split(
                     instr.target[i][: len(scenes.ids[s])],
                     int(instr.dest[i]),
                 )
+                if observer is not None:
+                    observer.on_instruction(scenes, s, instr, i, sc, cands, dest, bool(ok[i]))
     stype = np.array([scenes.scene_types[s] for s in instr.scene.tolist()])
     itype = np.array(instr.types)
     held = np.array(instr.heldout, bool)
@@ -224,6 +229,7 @@ def evaluate_grounding(
     model_dir: Path,
     report: Any = None,
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
+    observer: Any = None,
 ) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
@@ -236,8 +242,9 @@ def evaluate_grounding(
     from avgcli.grounding.train import load_model
 
     net, vocab = load_model(Path(model_dir))
+    keep = 2 if report is not None else 0
     result = evaluate_split(
-        ds, net, vocab, "test", keep_examples=2 if report is not None else 0, scored=scored
+        ds, net, vocab, "test", keep_examples=keep, scored=scored, observer=observer
     )
     if report is not None:
         folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)
