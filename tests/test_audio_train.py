@@ -148,9 +148,13 @@ def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
     assert out["report_dir"] == str(tmp_path / "rep")
     rows = out["table1"]["rows"]
     assert set(rows) == {"beads", "nails", "rice"}
-    assert set(rows["beads"]) == {"all", "roll", "shake"}
+    assert set(rows["beads"]) == {"all", "roll", "shake", "all_ci", "roll_ci", "shake_ci"}
     avg = out["table1"]["average"]
     assert np.isclose(avg["all"], np.mean([r["all"] for r in rows.values()]))
+    for row in [*rows.values(), avg]:  # a 95 % interval beside every accuracy, around it
+        for k in ("all", "roll", "shake"):
+            low, high = row[f"{k}_ci"]
+            assert 0.0 <= low <= row[k] <= high <= 1.0
     for name in ("report.md", "report.json", "audio_confusion.png", "audio_per_action.png"):
         assert (tmp_path / "rep" / name).is_file()
     assert "Table I" in (tmp_path / "rep" / "report.md").read_text()

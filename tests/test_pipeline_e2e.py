@@ -15,6 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from avgcli.cli.main import app
+from avgcli.manifest.io import Dataset
 from avgcli.task.trace import read_trace
 
 runner = CliRunner()
@@ -61,11 +62,19 @@ def test_eval_offline_prints_table1_and_table3(trained: Path) -> None:
 @pytest.mark.slow
 def test_run_task_episodes_json_and_trace(trained: Path) -> None:
     out = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "2")
-    assert set(out) == {"episodes", "policy", "otsr", "actions_per_task", "trace"}
+    assert set(out) == {"episodes", "policy", "otsr", "otsr_ci", "actions_per_task", "trace"}
     assert out["episodes"] == 2 and 0.0 <= out["otsr"] <= 1.0
+    low, high = out["otsr_ci"]
+    assert low <= out["otsr"] <= high
     steps = read_trace(Path(out["trace"]) / "trace.jsonl")
     assert steps[0]["step"] == "start" and steps[-1]["step"] == "end"
-    cmp = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "1", "--compare")
+    # Only a best-recipe model here: it stands in for the paper recipe's too.
+    best = Dataset.open(trained).manifest.active_models["audio"]
+    cmp = avg(
+        "run-task", "-d", str(trained), "--scene", "1", "--episodes", "1", "--compare",
+        "--paper-model", best,
+    )
+    assert [r["system"] for r in cmp["compare"]] == ["paper", "no-audio", "ours"]
     assert [r["policy"] for r in cmp["compare"]] == ["audio-visual", "no-audio", "active"]
     assert cmp["compare"][1]["actions_per_task"] == 0.0
 

@@ -87,7 +87,10 @@ def handle_errors() -> Iterator[None]:
 
 
 def print_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")
+    """One strict-JSON object on stdout: NaN and infinities become null."""
+    from avgcli.stats import strict
+
+    sys.stdout.write(json.dumps(strict(obj), indent=2, default=str, allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -43,8 +43,21 @@ def command(
     ] = None,
     compare: Annotated[
         bool,
-        typer.Option("--compare", help="With --audio-only: paper recipe vs best, side by side."),
+        typer.Option(
+            "--compare",
+            help="The paper's system vs ours side by side: Table I of the paper-recipe and "
+            "best models; without --audio-only also Table III of both systems on the same "
+            "instructions and clips.",
+        ),
     ] = False,
+    paper_model: Annotated[
+        str | None,
+        typer.Option(
+            "--paper-model",
+            help="--compare: the paper system's audio model (default: the newest paper-recipe "
+            "model; --model sets ours, default: the newest best-recipe model).",
+        ),
+    ] = None,
     split: Annotated[str, typer.Option("--split", help="Split to evaluate.")] = "test",
     method: Annotated[
         str | None,
@@ -66,7 +79,9 @@ def command(
     mAP@0.5) and Table III (TRA, ARA, OTSR per scene type, via the replay driver), one report.
     --audio-only: Table I (rows: contents and Average; columns: all actions, Pitch, Yaw, Roll,
     Shake), with a confusion matrix and a per-action chart. --grounding-only: the grounding
-    metrics with example images. --scene N: Table III for scene type N only.
+    metrics with example images. --scene N: Table III for scene type N only. --compare: the
+    paper's system (paper-recipe model, four actions, majority vote) and ours (best model,
+    active listening) side by side. Every figure has its 95 % interval (docs/task.md).
     """
     with handle_errors():
         pin_threads()
@@ -86,6 +101,7 @@ def command(
             split=split,
             method=method,
             limit=limit,
+            paper_model=paper_model,
         )
         with progress_bar("eval-offline", enabled=not json_) as update:
             result = run_eval_offline(cfg, progress=update)

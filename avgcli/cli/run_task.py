@@ -21,32 +21,63 @@ from avgcli.cli.common import (
     print_json,
 )
 from avgcli.drivers.registry import parse_options
-from avgcli.pipeline.run_task import RunTaskConfig, RunTaskResult, run_task
+from avgcli.pipeline.run_task import PolicyReport, RunTaskConfig, RunTaskResult, run_task
+from avgcli.stats import fmt
 
 PAPER_ONLINE = (
     "paper, online: audio-visual OTSR 45.4 % / 41.2 % (scenes 1 / 2), no-audio 24.7 % / 22.3 %"
 )
 
 
+#: The paper's online OTSR (Sec. VI-D) per scene type and policy.
+PAPER_ONLINE_OTSR = {
+    1: {"audio-visual": 0.454, "no-audio": 0.247},
+    2: {"audio-visual": 0.412, "no-audio": 0.223},
+}
+
+
+def _label(r: PolicyReport) -> str:
+    return r.policy if r.system is None else f"{r.system} ({r.policy}, {r.model or 'no model'})"
+
+
 def _table(result: RunTaskResult) -> Table:
-    table = Table("policy", "episodes", "OTSR", "sound actions / task", title="run-task")
+    table = Table(
+        "policy" if result.reports[0].system is None else "system",
+        "episodes",
+        "OTSR [95 % CI]",
+        "sound actions / task",
+        title="run-task",
+    )
     for r in result.reports:
-        table.add_row(r.policy, str(len(r.episodes)), f"{r.otsr:.1%}", f"{r.actions_per_task:.2f}")
+        table.add_row(
+            _label(r), str(len(r.episodes)), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"
+        )
     return table
 
 
 def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Path:
-    """Append the online comparison (OTSR, sound actions per task) to a report folder."""
+    """Append the online comparison (OTSR, sound actions per task) to a report folder: the
+    paper's published OTSR, then each run of this command (with ``--compare``: the paper's
+    system on our simulator, no-audio, ours) on the same episodes."""
     from avgcli.report import Report, markdown_table
 
     rep = Report(folder)
     title = f"Online: scene {scene}" if scene is not None else "Online"
-    rows = [
-        [r.policy, len(r.episodes), f"{r.otsr:.1%}", f"{r.actions_per_task:.2f}"]
+    rows: list[list[object]] = []
+    published = PAPER_ONLINE_OTSR.get(scene or 0, {})
+    for policy, x in published.items():
+        actions = "0" if policy == "no-audio" else "4 per bottle"
+        rows.append([f"paper, published ({policy})", "", fmt(x), actions])
+    rows += [
+        [_label(r), len(r.episodes), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"]
         for r in result.reports
     ]
-    md = markdown_table(["policy", "episodes", "OTSR", "sound actions / task"], rows)
-    rep.add_section(title, md + f"\n\n{PAPER_ONLINE}. Trace: `{result.trace}`.")
+    md = markdown_table(["system", "episodes", "OTSR [95 % CI]", "sound actions / task"], rows)
+    rep.add_section(
+        title,
+        md + f"\n\n{PAPER_ONLINE}. 95 % CI: Wilson (each episode a fresh scene). "
+        f"Trace: `{result.trace}`.",
+    )
     key = f"online.scene{scene}" if scene is not None else "online.any"
     rep.set(key, [r.to_json(result.trace) for r in result.reports])
     return rep.write()
@@ -65,10 +96,28 @@ def command(
         str, typer.Option("--policy", help="audio-visual (paper), no-audio (baseline) or active.")
     ] = "audio-visual",
     compare: Annotated[
-        bool, typer.Option("--compare", help="Run all three policies on the same episodes.")
+        bool,
+        typer.Option(
+            "--compare",
+            help="Run the systems paper (paper-recipe model, all four actions, vote), no-audio "
+            "and ours (best model, active listening) on the same episodes.",
+        ),
     ] = False,
     audio_model: Annotated[
-        Path | None, typer.Option("--audio-model", help="Audio model folder.")
+        Path | None,
+        typer.Option(
+            "--audio-model",
+            help="Audio model key or folder (default: active; with --compare: ours, default "
+            "the newest best-recipe model).",
+        ),
+    ] = None,
+    paper_model: Annotated[
+        Path | None,
+        typer.Option(
+            "--paper-model",
+            help="--compare: the paper system's audio model (default: the newest paper-recipe "
+            "model).",
+        ),
     ] = None,
     grounding_model: Annotated[
         Path | None, typer.Option("--grounding-model", help="Grounding model folder.")
@@ -109,6 +158,7 @@ def command(
             grounding_model=grounding_model,
             threshold=threshold,
             trace_dir=trace,
+            paper_model=paper_model,
         )
         result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
         if not json_:

@@ -49,7 +49,7 @@ class ReplayDriver(Driver):
         self._held: SceneObject | None = None
         self._held_contents: str | None = None
         self._seed = 0
-        self._draws = 0
+        self._draws: dict[tuple[str, str], int] = {}
 
     # -- pools -----------------------------------------------------------------------------
     def pools(self) -> dict[tuple[str, str], list[str]]:
@@ -83,7 +83,7 @@ class ReplayDriver(Driver):
     def use_scene(self, rgb: np.ndarray, depth: np.ndarray, layout: Layout, seed: int) -> None:
         """Serve this recorded scene (RGB uint8 (H,W,3), depth metres (H,W), true layout)."""
         self._rgb, self._depth, self._layout = rgb, depth, Layout.from_json(layout.to_json())
-        self._seed, self._draws, self._held = seed, 0, None
+        self._seed, self._draws, self._held = seed, {}, None
 
     def new_scene(self, scene_type: SceneType, seed: int) -> None:
         scenes = [
@@ -110,7 +110,7 @@ class ReplayDriver(Driver):
 
     def hand_over(self, contents: str, fill: float, take: int, seed: int) -> None:
         self._held, self._held_contents = None, contents
-        self._seed, self._draws = stable_seed(seed, contents, take), 0
+        self._seed, self._draws = stable_seed(seed, contents, take), {}
 
     # -- the action space ------------------------------------------------------------------
     def capture(self) -> Frame:
@@ -137,8 +137,11 @@ class ReplayDriver(Driver):
                 f"{self.split!r}"
             )
         held_id = self._held.id if self._held is not None else "hand"
-        rng = np.random.default_rng(stable_seed(self._seed, held_id, action.name, self._draws))
-        self._draws += 1
+        # The n-th clip of one bottle and action is the same whatever was performed before, so
+        # two policies that listen in another order or fewer times hear the same clips.
+        n = self._draws.get((held_id, action.name), 0)
+        self._draws[(held_id, action.name)] = n + 1
+        rng = np.random.default_rng(stable_seed(self._seed, held_id, action.name, n))
         rel = pool[int(rng.integers(len(pool)))]
         samples, sr = sf.read(self.ds.path(rel), dtype="float32", always_2d=False)
         if samples.ndim == 2:

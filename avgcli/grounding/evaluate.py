@@ -25,6 +25,7 @@ from avgcli.grounding.model import GroundingNet
 from avgcli.grounding.parse import parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
+from avgcli.stats import clustered_ci, fmt
 
 
 def instruction_correct(
@@ -89,7 +90,8 @@ def evaluate_split(
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
-    "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
+    "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]), and
+    beside each TRA ``x`` its 95 % interval ``x_ci`` (``[low, high]``, bootstrap over scenes).
     """
     classes = net.cfg.classes
     scenes = load_scenes(ds, (split,), classes)
@@ -125,9 +127,14 @@ def evaluate_split(
     stype = np.array([scenes.scene_types[s] for s in instr.scene.tolist()])
     itype = np.array(instr.types)
     held = np.array(instr.heldout, bool)
+    scene_of = instr.scene.numpy()
 
     def frac(m: np.ndarray) -> float:
         return float(ok[m].mean()) if m.any() else float("nan")
+
+    def ci(m: np.ndarray) -> list[float] | None:
+        # Instructions of one scene share its picture: a bootstrap over scenes (avgcli.stats).
+        return clustered_ci(ok[m].tolist(), scene_of[m].tolist()) if m.any() else None
 
     result: dict[str, Any] = {
         "tra": {str(t): frac(stype == t) for t in sorted(set(stype.tolist()))},
@@ -136,6 +143,11 @@ def evaluate_split(
         "tra_seen_phrasings": frac(~held),
         "tra_all": frac(np.ones_like(ok)),
         "map50": _map50(dets, scenes, len(classes)),
+        "tra_ci": {str(t): ci(stype == t) for t in sorted(set(stype.tolist()))},
+        "tra_by_type_ci": {t: ci(itype == t) for t in sorted(set(instr.types))},
+        "tra_heldout_phrasings_ci": ci(held),
+        "tra_seen_phrasings_ci": ci(~held),
+        "tra_all_ci": ci(np.ones_like(ok)),
         "n": {str(t): int((stype == t).sum()) for t in sorted(set(stype.tolist()))},
         "n_heldout": int(held.sum()),
         "split": split,
@@ -206,14 +218,15 @@ def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
     folder.mkdir(parents=True, exist_ok=True)
     scenes = load_scenes(ds, (result["split"],))
     by_type = result.get("tra_by_type", {})
-    lines = ["| scene type | TRA | n |", "|---|---|---|"]
+    cis, by_type_ci = result.get("tra_ci", {}), result.get("tra_by_type_ci", {})
+    lines = ["| scene type | TRA [95 % CI] | n |", "|---|---|---|"]
     for t, v in result["tra"].items():
-        lines.append(f"| {t} | {v:.3f} | {result['n'][t]} |")
-    lines.append(
-        f"| held-out phrasings | {result['tra_heldout_phrasings']:.3f} | {result['n_heldout']} |"
-    )
-    lines += ["", "| instruction type | TRA |", "|---|---|"]
-    lines += [f"| {t} | {v:.3f} |" for t, v in by_type.items()]
+        lines.append(f"| {t} | {fmt(v, cis.get(t))} | {result['n'][t]} |")
+    held = fmt(result["tra_heldout_phrasings"], result.get("tra_heldout_phrasings_ci"))
+    lines.append(f"| held-out phrasings | {held} | {result['n_heldout']} |")
+    lines += ["", "| instruction type | TRA [95 % CI] |", "|---|---|"]
+    lines += [f"| {t} | {fmt(v, by_type_ci.get(t))} |" for t, v in by_type.items()]
+    lines += ["", "95 % CI: Wilson at the effective size of a bootstrap over scenes."]
     lines += ["", f"mAP@0.5 of the candidate head: {result['map50']:.3f}", ""]
     lines += ["Green: candidate bottles; blue: destination; grey: all candidates of the head.", ""]
     for k, ex in enumerate(result.get("examples", [])):

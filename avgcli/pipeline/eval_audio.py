@@ -5,13 +5,12 @@ Rows are the contents and their Average (the mean of the rows, as in the paper);
 paper: majority vote) — and one column per action, where only that action's clip decides.
 Accuracies are fractions in [0, 1].
 
-``--compare`` evaluates the paper-recipe and the best-recipe models of the data set on the
-same split side by side.
+``--compare`` evaluates the paper-recipe and the best-recipe models of the data set (the
+newest of each, or ``--paper-model`` / ``--model``) on the same split side by side.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ from avgcli.audio.table import AudioData, load_audio
 from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.report import Report, figure, markdown_table
+from avgcli.stats import fmt, wilson
 
 Progress = Callable[[int, int, str], None]
 PAPER_COLUMNS = ("pitch", "yaw", "roll", "shake")
@@ -40,6 +40,7 @@ class EvalAudioConfig:
     compare: bool = False
     split: str = "test"
     method: str | None = None  # override the model's decision method
+    paper_model: str | None = None  # --compare: the paper recipe's model (default: newest)
 
 
 def resolve_model(ds: Dataset, model: str | None) -> tuple[str, Path]:
@@ -69,9 +70,10 @@ def clip_probs_for(
 def table1(probs: np.ndarray, clips: np.ndarray, data: AudioData, method: str) -> dict[str, Any]:
     """Table I from clip probabilities ``(len(clips), n_classes)`` of the clips ``clips``.
 
-    Returns ``{"rows": {content: {"all": x, action: x, ...}}, "average": {...},
-    "confusion": [[...]], "bottles": n}``; the confusion matrix counts all-actions
-    decisions, rows = truth, columns = prediction.
+    Returns ``{"rows": {content: {"all": x, "all_ci": [low, high], action: x, ...}},
+    "average": {...}, "confusion": [[...]], "bottles": n}``; every figure ``x`` has its 95 %
+    Wilson interval ``x_ci`` over the bottles (:mod:`avgcli.stats`); the confusion matrix
+    counts all-actions decisions, rows = truth, columns = prediction.
     """
     actions = _columns(data.action_names)
     n_classes = len(data.classes)
@@ -89,15 +91,21 @@ def table1(probs: np.ndarray, clips: np.ndarray, data: AudioData, method: str) -
         cell["all"].append(pred == c)
         for r in rows:
             cell[data.action_names[int(act[r])]].append(int(probs[r].argmax()) == c)
-    out_rows: dict[str, dict[str, float | None]] = {}
+    out_rows: dict[str, dict[str, Any]] = {}
     for c in sorted(right):
-        out_rows[data.classes[c]] = {
-            k: (float(np.mean(v)) if v else None) for k, v in right[c].items()
-        }
-    average: dict[str, float | None] = {}
+        row: dict[str, Any] = {}
+        for k, v in right[c].items():
+            row[k] = float(np.mean(v)) if v else None
+            row[f"{k}_ci"] = wilson(float(np.sum(v)), len(v))  # bottles are independent
+        out_rows[data.classes[c]] = row
+    average: dict[str, Any] = {}
     for k in ("all", *actions):
         vals = [r[k] for r in out_rows.values() if r[k] is not None]
         average[k] = float(np.mean(vals)) if vals else None
+        # The mean of the rows over all their bottles: Wilson at the pooled count (the rows
+        # hold equally many bottles in the paper's protocol, so this is the pooled fraction).
+        n = sum(len(right[c][k]) for c in right)
+        average[f"{k}_ci"] = None if average[k] is None else wilson(average[k] * n, n)
     return {
         "rows": out_rows,
         "average": average,
@@ -111,25 +119,49 @@ def _pct(v: float | None) -> str:
     return "–" if v is None else f"{100 * v:.1f}"
 
 
+def figure_keys(d: dict[str, Any]) -> list[str]:
+    """The figures of a Table I row or average (its keys without the ``_ci`` intervals)."""
+    return [k for k in d if not k.endswith("_ci")]
+
+
+def _ci(v: list[float] | None) -> str:
+    return "–" if v is None else f"[{100 * v[0]:.1f}, {100 * v[1]:.1f}]"
+
+
 def table1_markdown(t: dict[str, Any]) -> str:
-    cols = list(t["average"].keys())
-    header = ["content", *[("all actions" if c == "all" else c.capitalize()) for c in cols]]
-    rows = [[name, *[_pct(r[c]) for c in cols]] for name, r in t["rows"].items()]
-    rows.append(["**Average**", *[f"**{_pct(t['average'][c])}**" for c in cols]])
-    return markdown_table(header, rows)
+    cols = figure_keys(t["average"])
+    header = [
+        "content",
+        *[("all actions" if c == "all" else c.capitalize()) for c in cols],
+        "all actions, 95 % CI",
+    ]
+    rows = [
+        [name, *[_pct(r[c]) for c in cols], _ci(r.get("all_ci"))] for name, r in t["rows"].items()
+    ]
+    av = t["average"]
+    bold = [f"**{_pct(av[c])}**" for c in cols]
+    rows.append(["**Average**", *bold, f"**{_ci(av.get('all_ci'))}**"])
+    rows.append(["Average, 95 % CI", *[_ci(av.get(f"{c}_ci")) for c in cols], ""])
+    return markdown_table(header, rows) + (
+        "\n\n95 % CI: Wilson score interval over the bottles (independent trials; "
+        "docs/task.md, Intervals)."
+    )
 
 
 def compare_markdown(tables: dict[str, dict[str, Any]]) -> str:
     names = list(tables)
     first = tables[names[0]]
-    cols = list(first["average"].keys())
+    cols = figure_keys(first["average"])
     header = ["content", *[f"{n} all" for n in names]]
     rows = [
         [c, *[_pct(tables[n]["rows"].get(c, {}).get("all")) for n in names]] for c in first["rows"]
     ]
     for col in cols:
         label = "**Average, all actions**" if col == "all" else f"Average, {col} only"
-        rows.append([label, *[_pct(tables[n]["average"][col]) for n in names]])
+        rows.append(
+            [label, *[fmt(tables[n]["average"][col], tables[n]["average"].get(f"{col}_ci"))
+                      for n in names]]
+        )
     return markdown_table(header, rows)
 
 
@@ -149,7 +181,7 @@ def _figures(rep: Report, t: dict[str, Any], classes: list[str], prefix: str) ->
     ax.set_title(f"all actions ({t['method']}), {t['bottles']} bottles")
     link1 = rep.add_figure(f"{prefix}confusion", fig, "confusion matrix")
     fig, ax = figure(6, 3.5)
-    cols = list(t["average"].keys())
+    cols = figure_keys(t["average"])
     vals = [100 * (t["average"][c] or 0.0) for c in cols]
     ax.bar(["all" if c == "all" else c for c in cols], vals, color="#4477aa")
     for i, v in enumerate(vals):
@@ -180,29 +212,29 @@ def evaluate_model(
 
 
 def _latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
-    best: tuple[str, Path] | None = None
-    stamp = None
-    for key, entry in ds.manifest.models.items():
-        if entry.kind != "audio":
-            continue
-        folder = ds.path(entry.path)
-        try:
-            cfg = json.loads((folder / "config.json").read_text())
-        except (OSError, ValueError):
-            continue
-        if cfg.get("recipe", {}).get("name") == recipe and (stamp is None or entry.created > stamp):
-            best, stamp = (key, folder), entry.created
-    return best
+    from avgcli.pipeline.models import latest_of_recipe
+
+    return latest_of_recipe(ds, recipe)
 
 
 def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> dict[str, Any]:
     """Table I (or the paper/best comparison) on one split; writes the report sections."""
+    from avgcli.pipeline.models import resolve
+
     quiet_warnings()
     if cfg.method is not None and cfg.method not in METHODS:
         raise UsageError(f"--method {cfg.method!r}: use vote or fusion")
     ds = Dataset.open(cfg.dataset)
     if cfg.compare:
-        picks = {r: _latest_of_recipe(ds, r) for r in ("paper", "best")}
+        refs = {"paper": (cfg.paper_model, "--paper-model"), "best": (cfg.model, "--model")}
+        picks = {
+            r: (
+                _latest_of_recipe(ds, r)
+                if refs[r][0] is None
+                else resolve(ds, "audio", refs[r][0], refs[r][1])
+            )
+            for r in ("paper", "best")
+        }
         missing = [r for r, p in picks.items() if p is None]
         if missing:
             raise UsageError(
@@ -258,5 +290,5 @@ def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> di
     return result
 
 
-def _all_cols(rows: dict[str, dict[str, float | None]]) -> dict[str, dict[str, float | None]]:
+def _all_cols(rows: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {k: dict(v) for k, v in rows.items()}

@@ -4,7 +4,12 @@
 * ``--grounding-only``: TRA per scene type and instruction type, held-out phrasings, mAP@0.5
   (:func:`avgcli.grounding.evaluate.evaluate_grounding`);
 * no flag: Table I, the grounding metrics and Table III (:mod:`avgcli.pipeline.eval_system`),
-  all into one report folder; ``--scene N`` restricts Table III to scene type N.
+  all into one report folder; ``--scene N`` restricts Table III to scene type N;
+* ``--compare``: Table I of the paper recipe's model and the best one side by side, and
+  Table III of the paper's system and ours on the same instructions and clips
+  (:mod:`avgcli.pipeline.systems`; ``"table3_compare"`` in the JSON).
+
+Every fraction comes with its 95 % interval ``x_ci`` (:mod:`avgcli.stats`).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.report import Report
+from avgcli.stats import fmt
 
 Progress = Callable[[int, int, str], None]
 
@@ -35,6 +41,7 @@ class EvalOfflineConfig:
     split: str = "test"
     method: str | None = None
     limit: int | None = None
+    paper_model: str | None = None  # --compare: the paper system's audio model
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -61,6 +68,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 compare=cfg.compare,
                 split=cfg.split,
                 method=cfg.method,
+                paper_model=cfg.paper_model,
             ),
             progress=progress,
         )
@@ -75,7 +83,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
-    if want_table3:
+    if want_table3 and cfg.compare:
+        out["table3_compare"] = _table3_compare(cfg, ds, report_dir, md, progress)
+    elif want_table3:
         from avgcli.pipeline.eval_audio import resolve_model
         from avgcli.pipeline.eval_system import Table3Config, run_table3, table3_markdown
 
@@ -107,21 +117,65 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
     return out
 
 
+def _table3_compare(
+    cfg: EvalOfflineConfig,
+    ds: Dataset,
+    report_dir: Path,
+    md: list[str],
+    progress: Progress | None,
+) -> dict[str, Any]:
+    """Table III for the paper's system and ours, one report section and one table."""
+    from avgcli.pipeline.eval_system import (
+        Table3Config,
+        run_table3_compare,
+        table3_compare_markdown,
+    )
+
+    result = run_table3_compare(
+        Table3Config(
+            dataset=cfg.dataset,
+            scene=cfg.scene,
+            audio_model=cfg.model,  # type: ignore[arg-type]
+            grounding_model=cfg.grounding_model,
+            limit=cfg.limit,
+            paper_model=cfg.paper_model,
+        ),
+        progress=progress,
+    )
+    table = table3_compare_markdown(result)
+    title = "Table III: the paper's system and ours (offline, test split, same instructions)"
+    rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+    rep.add_section(
+        title,
+        table + "\n\nTRA: grounding right; ARA: audio decisions right; OTSR: whole task "
+        "right (docs/task.md). The paper's system: the paper recipe's model, all four actions, "
+        "majority vote; ours: the best recipe's model, active listening (posterior fusion).",
+    )
+    rep.set("table3_compare", result)
+    rep.write()
+    md.append(title + "\n\n" + table)
+    return result
+
+
 def _grounding_markdown(g: dict[str, Any]) -> str:
-    rows = [f"| scene {k} | {v:.1%} | {g['n'].get(k, 0)} |" for k, v in g["tra"].items()]
+    cis = g.get("tra_ci", {})
+    rows = [
+        f"| scene {k} | {fmt(v, cis.get(k))} | {g['n'].get(k, 0)} |" for k, v in g["tra"].items()
+    ]
+    held = fmt(g["tra_heldout_phrasings"], g.get("tra_heldout_phrasings_ci"))
     return "\n".join(
         [
             "Grounding (test split): target recognition accuracy",
             "",
-            "| scene type | TRA | n |",
+            "| scene type | TRA [95 % CI] | n |",
             "|---|---|---|",
             *rows,
-            f"| held-out phrasings | {g['tra_heldout_phrasings']:.1%} | {g.get('n_heldout', '')} |",
-            f"| candidate head mAP@0.5 | {g['map50']:.1%} | |",
+            f"| held-out phrasings | {held} | {g.get('n_heldout', '')} |",
+            f"| candidate head mAP@0.5 | {fmt(g['map50'])} | |",
         ]
     )
 
 
 def _check_keys(out: dict[str, Any]) -> None:
-    if not any(k in out for k in ("table1", "compare", "grounding", "table3")):
+    if not any(k in out for k in ("table1", "compare", "grounding", "table3", "table3_compare")):
         raise UsageError("nothing to evaluate; see `avg eval-offline --help`")

@@ -30,6 +30,7 @@ from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
+from avgcli.stats import clustered_ci, fmt
 from avgcli.tables import read_table
 from avgcli.task.episode import judge, run_episode
 from avgcli.task.score import grounding_correct
@@ -47,6 +48,7 @@ class Table3Config:
     grounding_model: Path | None = None
     seed: int | None = None
     limit: int | None = None  # at most this many instructions per scene type (quick runs)
+    paper_model: str | Path | None = None  # --compare: the paper system's model
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -59,21 +61,38 @@ def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, n
 
 
 def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict[str, Any]]:
-    """Table III rows: ``{"scene", "type", "tra", "ara", "otsr", "n"}`` per scene type."""
-    from avgcli.grounding.infer import Grounder
-    from avgcli.grounding.tables import layout_from_objects
+    """Table III rows: ``{"scene", "type", "tra", "tra_ci", "ara", "ara_ci", "otsr",
+    "otsr_ci", "n", "actions_per_task"}`` per scene type, for ``cfg.policy`` with
+    ``cfg.audio_model`` (default: the active model)."""
     from avgcli.pipeline.run_task import make_listener
 
     ds = Dataset.open(cfg.dataset)
-    m = ds.manifest
-    if m.camera is None:
-        raise UsageError("the data set has no camera settings; Table III needs scenes")
-    grounder = Grounder.load(
-        model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model"), m
-    )
     audio_dir = model_dir(ds, "audio", cfg.audio_model, "--model")
     listener = make_listener(cfg.policy, ds, audio_dir, None)
-    scenes = {r["scene_id"]: r for r in read_table(ds, "scenes").to_pylist()}
+    return _evaluate(cfg, ds, {"system": listener}, progress)[0]["system"]
+
+
+def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> dict[str, Any]:
+    """Table III for the paper's system and ours on the same instructions, scenes, groundings
+    and drawn clips (:mod:`avgcli.pipeline.systems`).
+
+    Returns ``{"paper": [rows], "ours": [rows], "systems": [...], "paired": {"instructions": n,
+    "shared_clips": k, "mismatched_clips": 0}}``; rows as in :func:`run_table3`. A clip is
+    *shared* when both systems performed the same action on the same bottle of the same
+    instruction; ``mismatched_clips`` counts shared ones where they heard different clips
+    (always 0: the replay driver draws by bottle and action, not by call order).
+    """
+    from avgcli.pipeline.systems import build_listener, pick_systems
+
+    ds = Dataset.open(cfg.dataset)
+    systems = pick_systems(ds, cfg.paper_model, cfg.audio_model, "--model", no_audio=False)
+    listeners = {s.name: build_listener(s, ds) for s in systems}
+    rows, paired = _evaluate(cfg, ds, listeners, progress)
+    return {**rows, "systems": [s.to_json() for s in systems], "paired": paired}
+
+
+def _test_instructions(cfg: Table3Config, ds: Dataset) -> list[dict[str, Any]]:
+    m = ds.manifest
     instr = [r for r in read_table(ds, "instructions").to_pylist() if r["split"] == "test"]
     if cfg.scene is not None:
         if cfg.scene not in {s.id for s in m.scene_types}:
@@ -89,14 +108,49 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
         instr = kept
     if not instr:
         raise UsageError("no test instructions to evaluate; run `avg build-dataset` with scenes")
-    driver = ReplayDriver({"dataset": str(ds.root), "split": "test"})
+    return instr
+
+
+class _Logged(ReplayDriver):
+    """The replay driver, noting which recorded clip it served for each bottle and action."""
+
+    def __init__(self, options: dict[str, Any]) -> None:
+        super().__init__(options)
+        self.heard: dict[tuple[str, str, int], str] = {}
+
+    def perform(self, action: ActionSpec) -> Any:
+        clip = super().perform(action)
+        held = self._held.id if self._held is not None else "hand"
+        n = sum(1 for k in self.heard if k[:2] == (held, action.name))
+        self.heard[(held, action.name, n)] = str(clip.meta.get("source"))
+        return clip
+
+
+def _evaluate(
+    cfg: Table3Config, ds: Dataset, listeners: dict[str, Any], progress: Progress | None
+) -> tuple[dict[str, list[dict[str, Any]]], dict[str, int]]:
+    """Rows per system name of ``listeners``, each instruction grounded once and every system
+    run on it from the same start (scene, episode seed, clip draws)."""
+    from avgcli.grounding.infer import Grounder
+    from avgcli.grounding.tables import layout_from_objects
+
+    m = ds.manifest
+    if m.camera is None:
+        raise UsageError("the data set has no camera settings; Table III needs scenes")
+    grounder = Grounder.load(
+        model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model"), m
+    )
+    scenes = {r["scene_id"]: r for r in read_table(ds, "scenes").to_pylist()}
+    instr = _test_instructions(cfg, ds)
+    driver = _Logged({"dataset": str(ds.root), "split": "test"})
     driver.connect()
     actions = {
         a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
         for a in m.actions
     }
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
-    stats: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    stats = {name: defaultdict(lambda: defaultdict(list)) for name in listeners}
+    paired = {"instructions": len(instr), "shared_clips": 0, "mismatched_clips": 0}
     decoded: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     try:
         for k, row in enumerate(instr):
@@ -109,21 +163,37 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
             size = int(rgb.shape[1])
             layout = layout_from_objects(int(srow["scene_type"]), srow["objects"], size)
             ep_seed = stable_seed(seed, "table3", row["instruction_id"])
-            driver.use_scene(rgb, depth, layout, ep_seed)
             truth = truth_from_instruction(row)
-            rng = np.random.default_rng(ep_seed)
             grounding = grounder.ground(rgb, depth, row["text"])
-            ep = run_episode(driver, _Fixed(grounding), listener, actions, row["text"], rng)
-            after = driver.layout
-            st = stats[int(row["scene_type"])]
-            st["tra"].append(float(grounding_correct(grounding, truth, layout)))
-            st["ara"].extend(float(c) for c in ep.audio_correct)
-            st["otsr"].append(float(judge(ep, truth, after)))
-            st["actions"].append(float(ep.sound_actions))
+            tra = float(grounding_correct(grounding, truth, layout))
+            heard: list[dict[tuple[str, str, int], str]] = []
+            for name, listener in listeners.items():
+                driver.use_scene(rgb, depth, layout, ep_seed)  # the same start for each system
+                driver.heard = {}
+                rng = np.random.default_rng(ep_seed)
+                ep = run_episode(driver, _Fixed(grounding), listener, actions, row["text"], rng)
+                heard.append(driver.heard)
+                st = stats[name][int(row["scene_type"])]
+                st["tra"].append(tra)
+                st["ara"].extend(float(c) for c in ep.audio_correct)
+                st["ara_scene"].extend(row["scene_id"] for _ in ep.audio_correct)
+                st["otsr"].append(float(judge(ep, truth, driver.layout)))
+                st["actions"].append(float(ep.sound_actions))
+                st["scene"].append(row["scene_id"])
+            for other in heard[1:]:
+                common = set(heard[0]) & set(other)
+                paired["shared_clips"] += len(common)
+                paired["mismatched_clips"] += sum(heard[0][c] != other[c] for c in common)
         if progress is not None:
             progress(len(instr), len(instr), "done")
     finally:
         driver.disconnect()
+    return {name: _rows(m, st) for name, st in stats.items()}, paired
+
+
+def _rows(m: Any, stats: dict[int, dict[str, list[Any]]]) -> list[dict[str, Any]]:
+    """Per scene type: the fractions with their 95 % intervals (a bootstrap over the recorded
+    scenes, which several instructions share; :func:`avgcli.stats.clustered_ci`)."""
     rows = []
     for st_id in sorted(stats):
         s = stats[st_id]
@@ -132,8 +202,11 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
                 "scene": st_id,
                 "type": m.scene_type(st_id).instruction_type,
                 "tra": _mean(s["tra"]),
+                "tra_ci": clustered_ci(s["tra"], s["scene"]),
                 "ara": _mean(s["ara"]),
+                "ara_ci": clustered_ci(s["ara"], s["ara_scene"]),
                 "otsr": _mean(s["otsr"]),
+                "otsr_ci": clustered_ci(s["otsr"], s["scene"]),
                 "n": len(s["tra"]),
                 "actions_per_task": _mean(s["actions"]),
             }
@@ -165,22 +238,77 @@ TABLE3_PAPER = {
 }
 
 
-def _pct(x: float) -> str:
-    """A fraction as a percentage; '-' where nothing was measured (no audio decision made)."""
-    return "-" if x != x else f"{x:.1%}"
+def _pct(x: float | None, ci: list[float] | None = None) -> str:
+    """A fraction as a percentage with its interval; '-' where nothing was measured."""
+    return fmt(x, ci)
 
 
 def table3_markdown(rows: list[dict[str, Any]]) -> str:
     """Table III as the paper lays it out, with the paper's numbers beside ours."""
     lines = [
-        "| Scene type | manipulation type | TRA | ARA | OTSR | n | paper TRA/ARA/OTSR |",
+        "| Scene type | manipulation type | TRA [95 % CI] | ARA [95 % CI] | OTSR [95 % CI] | n "
+        "| paper TRA/ARA/OTSR |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = TABLE3_PAPER.get(r["scene"])
         paper = "/".join(f"{v:.1%}" for v in p) if p else "-"
         lines.append(
-            f"| scene{r['scene']} | {r['type'].capitalize()} | {_pct(r['tra'])} | "
-            f"{_pct(r['ara'])} | {_pct(r['otsr'])} | {r['n']} | {paper} |"
+            f"| scene{r['scene']} | {r['type'].capitalize()} | {_pct(r['tra'], r.get('tra_ci'))} | "
+            f"{_pct(r['ara'], r.get('ara_ci'))} | {_pct(r['otsr'], r.get('otsr_ci'))} | "
+            f"{r['n']} | {paper} |"
         )
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n\n" + CI_NOTE
+
+
+CI_NOTE = (
+    "95 % CI: Wilson at the effective sample size of a bootstrap over the recorded scenes "
+    "(several instructions share a scene; docs/task.md, Intervals)."
+)
+
+
+def table3_compare_markdown(result: dict[str, Any]) -> str:
+    """One table, three rows per scene type: the paper's published numbers, the paper's
+    system on our data, ours (same instructions and clips)."""
+    lines = [
+        "| Scene type | manipulation type | system | TRA [95 % CI] | ARA [95 % CI] "
+        "| OTSR [95 % CI] | actions / task | n |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ours = {r["scene"]: r for r in result["ours"]}
+    for r in result["paper"]:
+        sc = r["scene"]
+        p = TABLE3_PAPER.get(sc)
+        kind = r["type"].capitalize()
+        if p:
+            lines.append(
+                f"| scene{sc} | {kind} | paper, published | {fmt(p[0])} | {fmt(p[1])} | "
+                f"{fmt(p[2])} | - | |"
+            )
+        for label, row in (("paper's system, this data set", r), ("ours", ours.get(sc))):
+            if row is None:
+                continue
+            lines.append(
+                f"| scene{sc} | {kind} | {label} | {_pct(row['tra'], row.get('tra_ci'))} | "
+                f"{_pct(row['ara'], row.get('ara_ci'))} | "
+                f"{_pct(row['otsr'], row.get('otsr_ci'))} | "
+                f"{_num(row['actions_per_task'])} | {row['n']} |"
+            )
+    used = "; ".join(_describe(s) for s in result.get("systems", []))
+    pair = result.get("paired", {})
+    return "\n".join(lines) + (
+        f"\n\nSystems: {used}. Both ran on the same {pair.get('instructions', '?')} "
+        f"instructions, groundings and clip draws ({pair.get('shared_clips', 0)} clips heard by "
+        f"both, {pair.get('mismatched_clips', 0)} differing). {CI_NOTE}"
+    )
+
+
+def _num(x: float | None) -> str:
+    return "-" if x is None or x != x else f"{x:.2f}"
+
+
+def _describe(s: dict[str, Any]) -> str:
+    return (
+        f"{s['system']} = model `{s['model']}` (recipe {s['recipe']}, {s['chosen_by']}), "
+        f"{s['policy']} listening, {s['method']}"
+    )

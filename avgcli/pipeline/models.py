@@ -51,3 +51,28 @@ def model_dir(
 ) -> Path:
     """The folder of :func:`resolve`."""
     return resolve(ds, kind, ref, flag)[1]
+
+
+def recipe_of(folder: Path) -> str | None:
+    """The training recipe's name recorded in a model folder's ``config.json`` (or None)."""
+    import json
+
+    try:
+        cfg = json.loads((folder / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    name = cfg.get("recipe", {}).get("name") if isinstance(cfg.get("recipe"), dict) else None
+    return str(name) if name is not None else None
+
+
+def latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
+    """``(key, folder)`` of the newest audio model of the data set trained with ``recipe``."""
+    best: tuple[str, Path] | None = None
+    stamp = None
+    for key, entry in ds.manifest.models.items():
+        if entry.kind != "audio":
+            continue
+        folder = ds.path(entry.path)
+        if recipe_of(folder) == recipe and (stamp is None or entry.created > stamp):
+            best, stamp = (key, folder), entry.created
+    return best

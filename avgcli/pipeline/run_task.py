@@ -49,6 +49,7 @@ class RunTaskConfig:
     grounding_model: Path | None = None
     threshold: float | None = None
     trace_dir: Path | None = None
+    paper_model: Path | None = None  # --compare: the paper system's audio model
 
 
 @dataclass
@@ -56,6 +57,16 @@ class PolicyReport:
     policy: str
     episodes: list[EpisodeResult] = field(default_factory=list)
     successes: list[bool | None] = field(default_factory=list)
+    system: str | None = None  # --compare: paper, no-audio, ours (avgcli.pipeline.systems)
+    model: str | None = None  # the audio model the system listened with
+
+    @property
+    def otsr_ci(self) -> list[float] | None:
+        """95 % Wilson interval of the OTSR: each episode is a fresh scene, an independent
+        trial (:func:`avgcli.stats.proportion_ci`)."""
+        from avgcli.stats import proportion_ci
+
+        return proportion_ci([bool(s) for s in self.successes if s is not None])
 
     @property
     def otsr(self) -> float:
@@ -68,10 +79,13 @@ class PolicyReport:
         return sum(e.sound_actions for e in self.episodes) / n if n else float("nan")
 
     def to_json(self, trace: str) -> dict[str, Any]:
+        head = {} if self.system is None else {"system": self.system, "model": self.model}
         return {
+            **head,
             "episodes": len(self.episodes),
             "policy": self.policy,
             "otsr": round(self.otsr, 4),
+            "otsr_ci": self.otsr_ci,
             "actions_per_task": round(self.actions_per_task, 3),
             "trace": trace,
         }
@@ -152,19 +166,14 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
         raise UsageError('give an instruction ("Find the bottle with ...") or --episodes K')
     if cfg.episodes is not None and cfg.episodes < 1:
         raise UsageError(f"--episodes {cfg.episodes} must be at least 1")
-    policies = list(POLICIES) if cfg.compare else [cfg.policy]
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
     parsed = parse_instruction(cfg.instruction, m) if cfg.instruction else None
     g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
-    a_dir = (
-        model_dir(ds, "audio", cfg.audio_model, "--audio-model")
-        if any(p != "no-audio" for p in policies)
-        else None
-    )
+    # `policies` names the runs: the listening policy, or with --compare the systems.
+    policies, listeners, reports = _runs(cfg, ds, on_step)
     grounder = Grounder.load(g_dir, m)
-    listeners = {p: make_listener(p, ds, a_dir, cfg.threshold) for p in policies}
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
     driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -175,7 +184,6 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
         a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
         for a in m.actions
     }
-    reports = {p: PolicyReport(p) for p in policies}
     result = RunTaskResult(list(reports.values()), str(folder))
     n_episodes = cfg.episodes or 1
     meta = {
@@ -243,6 +251,31 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                 "end", error=result.error, summary=[r.to_json(str(folder)) for r in result.reports]
             )
     return result
+
+
+def _runs(
+    cfg: RunTaskConfig, ds: Dataset, on_step: StepFn | None
+) -> tuple[list[str], dict[str, ListenPolicy], dict[str, PolicyReport]]:
+    """The runs of one episode: one policy, or with ``--compare`` the systems paper,
+    no-audio and ours (:mod:`avgcli.pipeline.systems`), each with its listener."""
+    if cfg.compare:
+        from avgcli.pipeline.systems import build_listener, pick_systems
+
+        systems = pick_systems(ds, cfg.paper_model, cfg.audio_model, "--audio-model", True)
+        for s in systems:
+            if on_step is not None:
+                on_step(s.describe())
+        names = [s.name for s in systems]
+        listeners = {s.name: build_listener(s, ds, cfg.threshold) for s in systems}
+        reports = {s.name: PolicyReport(s.policy, system=s.name, model=s.model) for s in systems}
+        return names, listeners, reports
+    a_dir = (
+        model_dir(ds, "audio", cfg.audio_model, "--audio-model")
+        if cfg.policy != "no-audio"
+        else None
+    )
+    listener = make_listener(cfg.policy, ds, a_dir, cfg.threshold)
+    return [cfg.policy], {cfg.policy: listener}, {cfg.policy: PolicyReport(cfg.policy)}
 
 
 def _instruction_and_truth(

@@ -1,0 +1,144 @@
+"""95 % intervals for the fractions avg prints (accuracy, TRA, ARA, OTSR).
+
+Two cases, one rule each:
+
+* **independent trials** (Table I's bottles, the online episodes of ``avg run-task``, each on a
+  fresh scene): the Wilson score interval of ``k`` successes in ``n`` trials
+  (:func:`wilson`);
+* **clustered items** (Table III and the grounding TRA: several instructions share one
+  recorded scene, an ARA counts several bottles of one instruction): the Wilson interval at the
+  *effective* sample size ``n_eff = p (1 - p) / Var*``, where ``Var*`` is the variance of the
+  fraction under a bootstrap that resamples whole clusters (scenes) with replacement
+  (:func:`clustered_ci`). ``n_eff`` is clamped to ``[clusters, items]``: between one trial per
+  scene (items of a scene all agree) and one per item (they are independent). When every item
+  agrees (``p`` is 0 or 1, the bootstrap has no spread) ``n_eff`` is the number of clusters, so
+  a perfect score on 48 scenes reads [0.926, 1], never [1, 1].
+
+Intervals are ``[low, high]`` lists of fractions rounded to 4 places, or ``None`` where nothing
+was measured (``n = 0``), so JSON stays strict. :func:`with_ci` puts ``x_ci`` beside every
+figure ``x`` of a row; :func:`fmt` writes "83.3 % [70.1, 91.2]" for tables.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Sequence
+from typing import Any
+
+import numpy as np
+
+#: The two-sided 95 % normal quantile, Phi^-1(0.975).
+Z95 = 1.959963984540054
+BOOTSTRAP_DRAWS = 2000
+
+Interval = list[float] | None
+
+
+def wilson(k: float, n: float, z: float = Z95) -> Interval:
+    """Wilson score interval of ``k`` successes in ``n`` trials (``k`` may be fractional).
+
+    Args:
+        k: successes, ``0 <= k <= n``.
+        n: trials; ``n <= 0`` gives ``None``.
+        z: normal quantile (1.96 for 95 %).
+
+    Returns:
+        ``[low, high]`` fractions in [0, 1], rounded to 4 places, or ``None``.
+    """
+    if n <= 0:
+        return None
+    if not 0 <= k <= n:
+        raise ValueError(f"wilson: k={k} must lie in [0, n={n}]")
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return [round(max(0.0, centre - half), 4), round(min(1.0, centre + half), 4)]
+
+
+def proportion_ci(values: Sequence[float | bool]) -> Interval:
+    """Wilson interval of the mean of independent 0/1 outcomes ``values``."""
+    v = np.asarray(values, dtype=np.float64)
+    return wilson(float(v.sum()), float(len(v))) if len(v) else None
+
+
+def effective_n(
+    values: Sequence[float | bool],
+    clusters: Sequence[Hashable],
+    draws: int = BOOTSTRAP_DRAWS,
+    seed: int = 0,
+) -> float:
+    """Effective number of independent trials of clustered 0/1 ``values``.
+
+    ``n_eff = p (1 - p) / Var*`` with ``Var*`` the variance of ``sum(values) / len(values)``
+    over ``draws`` bootstrap resamples of the clusters (seeded, so reruns agree), clamped to
+    ``[number of clusters, number of items]``; the number of clusters where ``p`` is 0 or 1.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) != len(clusters):
+        raise ValueError("effective_n: one cluster label per value")
+    if len(v) == 0:
+        return 0.0
+    _, inv = np.unique(np.asarray([repr(c) for c in clusters]), return_inverse=True)
+    n_clusters = int(inv.max()) + 1
+    p = float(v.mean())
+    if p <= 0.0 or p >= 1.0 or n_clusters == len(v):
+        return float(n_clusters if p <= 0.0 or p >= 1.0 else len(v))
+    sums = np.bincount(inv, weights=v, minlength=n_clusters)
+    sizes = np.bincount(inv, minlength=n_clusters).astype(np.float64)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n_clusters, size=(draws, n_clusters))
+    w = np.zeros((draws, n_clusters))
+    np.add.at(w, (np.arange(draws)[:, None], picks), 1.0)
+    boot = (w @ sums) / (w @ sizes)
+    var = float(boot.var())
+    if var <= 0.0:
+        return float(n_clusters)
+    return float(min(len(v), max(n_clusters, p * (1 - p) / var)))
+
+
+def clustered_ci(
+    values: Sequence[float | bool], clusters: Sequence[Hashable] | None = None
+) -> Interval:
+    """95 % interval of the mean of 0/1 ``values`` whose items share ``clusters``.
+
+    Without ``clusters`` (or with one item per cluster) this is :func:`proportion_ci`.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) == 0:
+        return None
+    if clusters is None:
+        return proportion_ci(v)
+    n = effective_n(v, clusters)
+    return wilson(float(v.mean()) * n, n)
+
+
+def with_ci(row: dict[str, Any], intervals: dict[str, Interval]) -> dict[str, Any]:
+    """``row`` with ``x_ci`` inserted right after each figure ``x`` of ``intervals``."""
+    out: dict[str, Any] = {}
+    for key, value in row.items():
+        out[key] = value
+        if key in intervals:
+            out[f"{key}_ci"] = intervals[key]
+    return out
+
+
+def strict(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float replaced by ``None`` (strict JSON)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict(v) for v in obj]
+    return obj
+
+
+def fmt(x: float | None, ci: Interval = None, digits: int = 1) -> str:
+    """``x`` as a percentage with its interval: ``"83.3 % [70.1, 91.2]"``; ``"-"`` for none."""
+    if x is None or x != x:
+        return "-"
+    s = f"{100 * x:.{digits}f} %"
+    if ci is not None:
+        s += f" [{100 * ci[0]:.{digits}f}, {100 * ci[1]:.{digits}f}]"
+    return s

@@ -1,0 +1,212 @@
+"""Issue 12 §1-§2: the paper's system and ours side by side, and a 95 % interval beside every
+figure. A tiny simulated data set with both recipes' models (sizes mean nothing; the tests
+check the JSON shape, the pairing and the intervals)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from avgcli.cli.main import app
+from avgcli.task.trace import read_trace
+
+runner = CliRunner()
+
+
+def avg(*args: str) -> dict[str, Any]:
+    result = runner.invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    return json.loads(out[out.index("{") :])
+
+
+def _ordered(row: dict[str, Any], *keys: str) -> None:
+    """``x_ci`` sits right after ``x`` and ``0 <= low <= x <= high <= 1`` (or both are null)."""
+    names = list(row)
+    for k in keys:
+        assert names.index(f"{k}_ci") == names.index(k) + 1, (k, names)
+        x, ci = row[k], row[f"{k}_ci"]
+        if x is None:
+            assert ci is None
+            continue
+        low, high = ci
+        assert 0.0 <= low <= x <= high <= 1.0, (k, x, ci)
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from avgcli.pipeline.init import run_init
+
+    from .conftest import PAPER
+
+    root = tmp_path_factory.mktemp("bench") / "ds"
+    run_init(root, PAPER, seed=5)
+    avg("record", "-d", str(root), "--all", "--takes", "5")
+    for scene in ("1", "5"):
+        avg("record", "-d", str(root), "--scene", scene, "--count", "16")
+    avg("build-dataset", "-d", str(root))
+    train = ("train-audio", "-d", str(root), "--epochs", "1")
+    avg(*train, "--recipe", "paper", "--out", "audio-paper")
+    avg(*train, "--recipe", "best", "--members", "1", "--out", "audio-best")
+    avg("train-grounding", "-d", str(root), "--epochs", "1")
+    return root
+
+
+def _oracle_grounding(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Table III with a grounder that knows the true layout (a one-epoch model finds nothing,
+    and then no bottle is ever heard)."""
+    from avgcli.grounding import infer, tables
+
+    from .test_task import OracleGrounder
+
+    seen: dict[str, Any] = {}
+    layout_from_objects = tables.layout_from_objects
+
+    def spy(*args: Any) -> Any:
+        seen["layout"] = layout_from_objects(*args)
+        return seen["layout"]
+
+    class Oracle:
+        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
+            return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
+
+    monkeypatch.setattr(tables, "layout_from_objects", spy)
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
+
+
+@pytest.mark.slow
+def test_eval_offline_compare_pairs_the_systems(
+    both: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _oracle_grounding(monkeypatch)
+    out = avg(
+        "eval-offline", "-d", str(both), "--compare", "--limit", "12",
+        "--report", str(tmp_path / "rep"),
+    )
+    cmp = out["table3_compare"]
+    assert "table3" not in out
+    paper, ours = cmp["paper"], cmp["ours"]
+    assert [r["scene"] for r in paper] == [r["scene"] for r in ours] and paper
+    for p, o in zip(paper, ours, strict=True):
+        assert p["n"] == o["n"] > 0 and p["tra"] == o["tra"]  # one grounding per instruction
+        for row in (p, o):
+            assert {"scene", "type", "tra", "ara", "otsr", "n", "actions_per_task"} <= set(row)
+            _ordered(row, "tra", "ara", "otsr")
+    assert [s["system"] for s in cmp["systems"]] == ["paper", "ours"]
+    assert [s["model"] for s in cmp["systems"]] == ["audio-paper", "audio-best"]
+    assert [s["method"] for s in cmp["systems"]] == ["vote", "fusion"]
+    assert cmp["paired"]["shared_clips"] > 0 and cmp["paired"]["mismatched_clips"] == 0
+    # Table I side by side and the grounding, each figure with its interval.
+    for t in out["compare"].values():
+        _ordered(t["average"], "all")
+        for row in t["rows"].values():
+            _ordered(row, "all")
+    g = out["grounding"]
+    for k, x in g["tra"].items():
+        low, high = g["tra_ci"][k]
+        assert low <= x <= high
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "paper, published" in md and "paper's system, this data set" in md and "| ours |" in md
+    assert "NaN" not in (tmp_path / "rep" / "report.json").read_text()
+
+
+@pytest.mark.slow
+def test_run_task_compare_runs_the_three_systems_on_the_same_episodes(
+    both: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from avgcli.drivers.sim import SimDriver
+    from avgcli.grounding import infer
+
+    from .test_task import OracleGrounder
+
+    seen: dict[str, Any] = {}
+    capture = SimDriver.capture
+
+    def spying_capture(self: SimDriver) -> Any:
+        frame = capture(self)
+        seen["layout"] = frame.layout
+        return frame
+
+    class Oracle:
+        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
+            return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
+
+    monkeypatch.setattr(SimDriver, "capture", spying_capture)
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
+    trace = tmp_path / "trace"
+    out = avg(
+        "run-task", "-d", str(both), "--scene", "1", "--episodes", "2", "--compare",
+        "--trace", str(trace), "--report", str(tmp_path / "rep"),
+    )
+    rows = out["compare"]
+    assert [r["system"] for r in rows] == ["paper", "no-audio", "ours"]
+    assert [r["model"] for r in rows] == ["audio-paper", None, "audio-best"]
+    for r in rows:
+        assert r["episodes"] == 2 and set(r) >= {"otsr", "otsr_ci", "actions_per_task"}
+        _ordered(r, "otsr")
+    assert rows[1]["actions_per_task"] == 0.0
+    assert rows[0]["actions_per_task"] >= 4.0  # the paper's system hears all four actions
+    begins = [s for s in read_trace(trace / "trace.jsonl") if s["step"] == "episode"]
+    by_system: dict[str, list[str]] = {}
+    for s in begins:
+        by_system.setdefault(s["policy"], []).append(s["text"])
+    assert set(by_system) == {"paper", "no-audio", "ours"}
+    assert by_system["paper"] == by_system["no-audio"] == by_system["ours"]
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "paper, published (audio-visual)" in md and "45.4 %" in md
+
+
+@pytest.mark.slow
+def test_compare_names_the_missing_recipe(both: Path, tmp_path: Path) -> None:
+    r = runner.invoke(
+        app, ["run-task", "-d", str(both), "--scene", "1", "-k", "1", "--compare",
+              "--paper-model", "nope"],
+    )
+    assert r.exit_code == 2 and "--paper-model 'nope'" in r.output
+
+
+def test_replay_draws_by_bottle_and_action_not_by_call_order(paper_ds: Any) -> None:
+    """Two policies that listen in another order hear the same clip of a bottle and action."""
+    from avgcli.drivers.base import ActionSpec, Target
+    from avgcli.drivers.replay import ReplayDriver
+    from avgcli.layout import Layout
+
+    avg("record", "-d", str(paper_ds.root), "--object", "pill", "--object", "oyster",
+        "--takes", "5")
+    avg("build-dataset", "-d", str(paper_ds.root))
+    layout = Layout.from_json(
+        {
+            "scene_type": 1,
+            "image_size": [8, 8],
+            "objects": [
+                {"id": "b0", "cls": "bottle", "box": [0, 0, 2, 2], "centre": [1, 1],
+                 "position": [0, 0, 0], "contents": "pill"},
+                {"id": "b1", "cls": "bottle", "box": [4, 4, 6, 6], "centre": [5, 5],
+                 "position": [0.1, 0, 0], "contents": "oyster"},
+            ],
+        }
+    )
+    acts = {a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
+            for a in paper_ds.manifest.actions}
+    img, dep = np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.float32)
+
+    def heard(order: list[tuple[str, str]]) -> dict[tuple[str, str], str]:
+        d = ReplayDriver({"dataset": str(paper_ds.root), "split": "all"})
+        d.use_scene(img, dep, layout, 11)
+        got = {}
+        for bottle, action in order:
+            d.pick(Target(object_id=bottle))
+            got[(bottle, action)] = d.perform(acts[action]).meta["source"]
+            d.put_back()
+        return got
+
+    names = list(acts)
+    forward = [(b, a) for b in ("b0", "b1") for a in names]
+    backward = [(b, a) for b in ("b1", "b0") for a in reversed(names)][:5]
+    one, two = heard(forward), heard(backward)
+    assert all(two[k] == one[k] for k in two)

@@ -1,0 +1,62 @@
+"""avgcli.stats against textbook values (Newcombe 1998, Table I, method 3: Wilson, no
+continuity correction) and the clustered interval against its two limits."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from avgcli.stats import clustered_ci, effective_n, fmt, proportion_ci, strict, wilson, with_ci
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "low", "high"),
+    [(81, 263, 0.2553, 0.3662), (15, 148, 0.0624, 0.1605), (0, 20, 0.0, 0.1611),
+     (1, 29, 0.0061, 0.1718)],
+)
+def test_wilson_matches_newcombe(k: int, n: int, low: float, high: float) -> None:
+    assert wilson(k, n) == pytest.approx([low, high], abs=1e-4)
+
+
+def test_wilson_edges() -> None:
+    assert wilson(0, 0) is None
+    lo, hi = wilson(48, 48)  # type: ignore[misc]
+    assert hi == 1.0 and lo == pytest.approx(0.9259, abs=1e-4)
+    with pytest.raises(ValueError):
+        wilson(5, 4)
+    assert proportion_ci([True, False, True, True]) == wilson(3, 4)
+    assert proportion_ci([]) is None
+
+
+def test_clustered_ci_limits() -> None:
+    # One item per cluster: exactly Wilson.
+    vals = [1.0] * 7 + [0.0] * 3
+    assert effective_n(vals, list(range(10))) == 10
+    assert clustered_ci(vals, list(range(10))) == wilson(7, 10)
+    # Clusters of five identical items: about one trial per cluster, not five.
+    vals = [float(c % 2) for c in range(20) for _ in range(5)]
+    clusters = [c for c in range(20) for _ in range(5)]
+    n_eff = effective_n(vals, clusters)
+    assert 20 <= n_eff <= 24
+    lo, hi = clustered_ci(vals, clusters)  # type: ignore[misc]
+    wide = wilson(10, 20)
+    assert wide is not None and lo == pytest.approx(wide[0], abs=0.03)
+    assert hi == pytest.approx(wide[1], abs=0.03)
+    # Independent items inside clusters: close to the item count.
+    vals = [float((3 * i) % 7 < 4) for i in range(200)]
+    assert effective_n(vals, [i // 4 for i in range(200)]) > 100
+    # Everything right: the number of clusters, never a zero-width interval.
+    assert clustered_ci([1.0] * 30, [i // 3 for i in range(30)]) == wilson(10, 10)
+    assert clustered_ci([], []) is None
+
+
+def test_helpers_keep_json_strict() -> None:
+    row = with_ci({"scene": 1, "tra": 0.5, "n": 4}, {"tra": [0.15, 0.85]})
+    assert list(row) == ["scene", "tra", "tra_ci", "n"]
+    text = json.dumps(strict({"a": math.nan, "b": [1.0, math.inf], "c": {"d": 0.5}}),
+                      allow_nan=False)
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": {"d": 0.5}}
+    assert fmt(0.5, [0.25, 0.75]) == "50.0 % [25.0, 75.0]"
+    assert fmt(math.nan) == "-" and fmt(None) == "-"
