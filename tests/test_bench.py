@@ -210,3 +210,40 @@ def test_replay_draws_by_bottle_and_action_not_by_call_order(paper_ds: Any) -> N
     backward = [(b, a) for b in ("b1", "b0") for a in reversed(names)][:5]
     one, two = heard(forward), heard(backward)
     assert all(two[k] == one[k] for k in two)
+
+
+@pytest.mark.slow
+def test_eval_offline_bench_is_a_larger_fresh_test_set(both: Path, tmp_path: Path) -> None:
+    from avgcli.manifest.io import Dataset
+    from avgcli.tables import read_table
+
+    parent = Dataset.open(both)
+    before = (len(parent.manifest.recordings), dict(parent.manifest.tables))
+    args = ("eval-offline", "-d", str(both), "--compare", "--bench", "--bench-scale", "2",
+            "--limit", "6", "--report", str(tmp_path / "rep"))
+    out = avg(*args)
+    b = out["bench"]
+    assert b["scale"] == 2 and b["dataset"] == str(both / "bench")
+    test_bottles = out["compare"]["paper"]["rows"]  # one test take per content here
+    assert b["bottles"] == 2 * len(test_bottles)
+    for t in b["compare"].values():
+        _ordered(t["average"], "all")
+    paper, ours = b["table3_compare"]["paper"], b["table3_compare"]["ours"]
+    assert [r["n"] for r in paper] == [r["n"] for r in ours] and paper
+    for row in (*paper, *ours):
+        _ordered(row, "tra", "ara", "otsr")
+    # The data set's own split is untouched; the bench scenes come from other seeds.
+    after = Dataset.open(both)
+    assert (len(after.manifest.recordings), dict(after.manifest.tables)) == before
+    bench = Dataset.open(both / "bench")
+    own = set(read_table(parent, "scenes").column("seed").to_pylist())
+    new = read_table(bench, "scenes").column("seed").to_pylist()
+    assert len(new) == 2 * sum(1 for r in parent.manifest.recordings
+                               if r.kind == "scene" and r.split == "test")
+    assert not own & set(new)
+    assert bench.manifest.provenance.seed != parent.manifest.provenance.seed
+    # A second run reuses the set; another scale is refused until the folder is removed.
+    again = avg(*args)
+    assert again["bench"]["seed"] == b["seed"]
+    r = runner.invoke(app, [*args[:6], "4", *args[7:]])
+    assert r.exit_code == 2 and "remove the folder" in r.output

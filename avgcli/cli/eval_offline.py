@@ -71,6 +71,17 @@ def command(
         int | None,
         typer.Option("--limit", help="Table III: at most this many instructions per scene type."),
     ] = None,
+    bench: Annotated[
+        bool,
+        typer.Option(
+            "--bench",
+            help="Also evaluate on the bench set: --bench-scale times the test split, recorded "
+            "from fresh seeds into DATASET/bench/ on the first run (docs/task.md).",
+        ),
+    ] = False,
+    bench_scale: Annotated[
+        int, typer.Option("--bench-scale", help="--bench: times the test split.")
+    ] = 10,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -102,6 +113,8 @@ def command(
             method=method,
             limit=limit,
             paper_model=paper_model,
+            bench=bench,
+            bench_scale=bench_scale,
         )
         with progress_bar("eval-offline", enabled=not json_) as update:
             result = run_eval_offline(cfg, progress=update)

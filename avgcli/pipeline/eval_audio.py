@@ -201,7 +201,7 @@ def evaluate_model(
         raise UsageError(
             f"model {folder} knows the classes {clf.classes}, the data set {data.classes}"
         )
-    clips = np.flatnonzero(data.splits == split)
+    clips = np.arange(len(data)) if split == "all" else np.flatnonzero(data.splits == split)
     if len(clips) == 0:
         raise UsageError(f"the audio table has no {split!r} clips; rebuild it with more takes")
     probs = clip_probs_for(clf, ds, data, clips)
@@ -217,34 +217,39 @@ def _latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
     return latest_of_recipe(ds, recipe)
 
 
-def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> dict[str, Any]:
-    """Table I (or the paper/best comparison) on one split; writes the report sections."""
+def audio_models(ds: Dataset, cfg: EvalAudioConfig) -> dict[str, tuple[str, Path]]:
+    """label -> (model name, folder): with ``cfg.compare`` "paper" and "best" (the newest of
+    each recipe, or ``--paper-model`` / ``--model``), else the one model ``cfg.model``."""
     from avgcli.pipeline.models import resolve
 
+    if not cfg.compare:
+        name, folder = resolve_model(ds, cfg.model)
+        return {name: (name, folder)}
+    refs = {"paper": (cfg.paper_model, "--paper-model"), "best": (cfg.model, "--model")}
+    picks = {
+        r: (
+            _latest_of_recipe(ds, r)
+            if refs[r][0] is None
+            else resolve(ds, "audio", refs[r][0], refs[r][1])
+        )
+        for r in ("paper", "best")
+    }
+    missing = [r for r, p in picks.items() if p is None]
+    if missing:
+        raise UsageError(
+            f"--compare needs a {missing[0]!r} model; train it with "
+            f"`avg train-audio --dataset {ds.root} --recipe {missing[0]}`"
+        )
+    return {r: p for r, p in picks.items() if p is not None}
+
+
+def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> dict[str, Any]:
+    """Table I (or the paper/best comparison) on one split; writes the report sections."""
     quiet_warnings()
     if cfg.method is not None and cfg.method not in METHODS:
         raise UsageError(f"--method {cfg.method!r}: use vote or fusion")
     ds = Dataset.open(cfg.dataset)
-    if cfg.compare:
-        refs = {"paper": (cfg.paper_model, "--paper-model"), "best": (cfg.model, "--model")}
-        picks = {
-            r: (
-                _latest_of_recipe(ds, r)
-                if refs[r][0] is None
-                else resolve(ds, "audio", refs[r][0], refs[r][1])
-            )
-            for r in ("paper", "best")
-        }
-        missing = [r for r, p in picks.items() if p is None]
-        if missing:
-            raise UsageError(
-                f"--compare needs a {missing[0]!r} model; train it with "
-                f"`avg train-audio --dataset {ds.root} --recipe {missing[0]}`"
-            )
-        models = {r: p for r, p in picks.items() if p is not None}
-    else:
-        name, folder = resolve_model(ds, cfg.model)
-        models = {name: (name, folder)}
+    models = audio_models(ds, cfg)
     data = load_audio(ds)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")

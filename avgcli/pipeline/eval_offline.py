@@ -42,6 +42,8 @@ class EvalOfflineConfig:
     method: str | None = None
     limit: int | None = None
     paper_model: str | None = None  # --compare: the paper system's audio model
+    bench: bool = False  # also evaluate on the bench set (avgcli.pipeline.bench)
+    bench_scale: int = 10  # the bench set is this many times the test split
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -111,10 +113,59 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         rep.write()
         out["table3"] = rows
         md.append("Table III: the audio-visual system (offline, test split)\n\n" + table)
+    if cfg.bench:
+        out["bench"] = _bench(cfg, ds, report_dir, md, progress)
     out["report_dir"] = str(report_dir)
     out["markdown"] = "\n\n".join(md)
     _check_keys(out)
     return out
+
+
+def _bench(
+    cfg: EvalOfflineConfig,
+    ds: Dataset,
+    report_dir: Path,
+    md: list[str],
+    progress: Progress | None,
+) -> dict[str, Any]:
+    """The same parts on the bench set, with the models resolved on ``ds``."""
+    from avgcli.pipeline.bench import run_bench
+    from avgcli.pipeline.eval_audio import EvalAudioConfig, audio_models
+
+    want_table1 = not cfg.grounding_only and cfg.scene is None
+    want_table3 = not cfg.audio_only and not cfg.grounding_only
+    audio = (
+        audio_models(
+            ds,
+            EvalAudioConfig(
+                dataset=cfg.dataset, model=cfg.model, compare=cfg.compare,
+                paper_model=cfg.paper_model,
+            ),
+        )
+        if want_table1
+        else {}
+    )
+    rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+    result, text = run_bench(
+        ds,
+        cfg.bench_scale,
+        {"table1": want_table1, "grounding": cfg.grounding_only, "table3": want_table3},
+        {
+            "audio": {label: folder for label, (_, folder) in audio.items()},
+            "compare": cfg.compare,
+            "method": cfg.method,
+            "model": cfg.model,
+            "paper_model": cfg.paper_model,
+            "grounding": cfg.grounding_model,
+            "scene": cfg.scene,
+            "limit": cfg.limit,
+        },
+        rep,
+        progress,
+    )
+    rep.write()
+    md.append(text)
+    return result
 
 
 def _table3_compare(

@@ -49,6 +49,8 @@ class Table3Config:
     seed: int | None = None
     limit: int | None = None  # at most this many instructions per scene type (quick runs)
     paper_model: str | Path | None = None  # --compare: the paper system's model
+    clip_split: str = "test"  # the audio table split clips are drawn from ("all": the bench)
+    model_dataset: Path | None = None  # whose models and val split to use (default: dataset)
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -67,8 +69,9 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
     from avgcli.pipeline.run_task import make_listener
 
     ds = Dataset.open(cfg.dataset)
-    audio_dir = model_dir(ds, "audio", cfg.audio_model, "--model")
-    listener = make_listener(cfg.policy, ds, audio_dir, None)
+    mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
+    audio_dir = model_dir(mds, "audio", cfg.audio_model, "--model")
+    listener = make_listener(cfg.policy, mds, audio_dir, None)
     return _evaluate(cfg, ds, {"system": listener}, progress)[0]["system"]
 
 
@@ -85,8 +88,9 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
     from avgcli.pipeline.systems import build_listener, pick_systems
 
     ds = Dataset.open(cfg.dataset)
-    systems = pick_systems(ds, cfg.paper_model, cfg.audio_model, "--model", no_audio=False)
-    listeners = {s.name: build_listener(s, ds) for s in systems}
+    mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
+    systems = pick_systems(mds, cfg.paper_model, cfg.audio_model, "--model", no_audio=False)
+    listeners = {s.name: build_listener(s, mds) for s in systems}
     rows, paired = _evaluate(cfg, ds, listeners, progress)
     return {**rows, "systems": [s.to_json() for s in systems], "paired": paired}
 
@@ -137,12 +141,13 @@ def _evaluate(
     m = ds.manifest
     if m.camera is None:
         raise UsageError("the data set has no camera settings; Table III needs scenes")
+    mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
     grounder = Grounder.load(
-        model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model"), m
+        model_dir(mds, "grounding", cfg.grounding_model, "--grounding-model"), m
     )
     scenes = {r["scene_id"]: r for r in read_table(ds, "scenes").to_pylist()}
     instr = _test_instructions(cfg, ds)
-    driver = _Logged({"dataset": str(ds.root), "split": "test"})
+    driver = _Logged({"dataset": str(ds.root), "split": cfg.clip_split})
     driver.connect()
     actions = {
         a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
