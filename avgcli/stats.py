@@ -108,8 +108,8 @@ def clustered_ci(
     if len(v) == 0:
         return None
     if clusters is None:
-        return proportion_ci(v)
-    n = effective_n(v, clusters)
+        return proportion_ci(v.tolist())
+    n = effective_n(v.tolist(), clusters)
     return wilson(float(v.mean()) * n, n)
 
 

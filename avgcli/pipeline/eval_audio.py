@@ -148,21 +148,50 @@ def table1_markdown(t: dict[str, Any]) -> str:
     )
 
 
+#: The paper's Table I (fractions): all actions per content, and the average per column.
+TABLE1_PAPER_ALL = {
+    "capsule": 0.715, "alcohol": 0.622, "red_dates": 0.755, "tablet": 0.785,
+    "hawthorn": 0.823, "pill": 0.854, "semen_cassiae": 0.657, "oyster": 0.724,
+    "wax_pill": 0.763, "cicada_slough": 0.672, "particle": 0.764, "empty": 0.613,
+}  # fmt: skip
+TABLE1_PAPER_AVERAGE = {"all": 0.729, "pitch": 0.650, "yaw": 0.667, "roll": 0.633, "shake": 0.621}
+
+
+def _cell(row: dict[str, Any]) -> str:
+    return fmt(row.get("all"), row.get("all_ci"))
+
+
 def compare_markdown(tables: dict[str, dict[str, Any]]) -> str:
+    """Table I side by side: the paper's published numbers, then each model's (with the 95 %
+    interval of every average)."""
     names = list(tables)
     first = tables[names[0]]
     cols = figure_keys(first["average"])
-    header = ["content", *[f"{n} all" for n in names]]
+    header = ["content", "paper, published", *[f"{n} all" for n in names]]
     rows = [
-        [c, *[_pct(tables[n]["rows"].get(c, {}).get("all")) for n in names]] for c in first["rows"]
+        [
+            c,
+            fmt(TABLE1_PAPER_ALL.get(c)),
+            *[_cell(tables[n]["rows"].get(c, {})) for n in names],
+        ]
+        for c in first["rows"]
     ]
     for col in cols:
         label = "**Average, all actions**" if col == "all" else f"Average, {col} only"
         rows.append(
-            [label, *[fmt(tables[n]["average"][col], tables[n]["average"].get(f"{col}_ci"))
-                      for n in names]]
+            [
+                label,
+                fmt(TABLE1_PAPER_AVERAGE.get(col)),
+                *[
+                    fmt(tables[n]["average"][col], tables[n]["average"].get(f"{col}_ci"))
+                    for n in names
+                ],
+            ]
         )
-    return markdown_table(header, rows)
+    return markdown_table(header, rows) + (
+        "\n\nModels by recipe: paper = the paper's method on this data set; best = ours. "
+        "95 % CI: Wilson over the bottles."
+    )
 
 
 def _figures(rep: Report, t: dict[str, Any], classes: list[str], prefix: str) -> str:

@@ -154,7 +154,9 @@ def _evaluate(
         for a in m.actions
     }
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
-    stats = {name: defaultdict(lambda: defaultdict(list)) for name in listeners}
+    stats: dict[str, dict[int, dict[str, list[Any]]]] = {
+        name: defaultdict(lambda: defaultdict(list)) for name in listeners
+    }
     paired = {"instructions": len(instr), "shared_clips": 0, "mismatched_clips": 0}
     decoded: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     try:
