@@ -43,8 +43,10 @@ def _weights(folder: str) -> dict[str, torch.Tensor]:
 
 def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
     out = _train(tiny.root, "--recipe", "paper", "--epochs", "12", "--seed", "1")
-    assert set(out) == {"model_dir", "val_accuracy", "train_seconds"}
+    assert set(out) == {"model_dir", "val_accuracy", "val_accuracy_ci", "train_seconds"}
     assert 0.0 <= out["val_accuracy"] <= 1.0 and out["val_accuracy"] >= 2 / 3  # chance is 1/3
+    low, high = out["val_accuracy_ci"]
+    assert 0.0 <= low <= out["val_accuracy"] <= high <= 1.0
     m = Dataset.open(tiny.root).manifest
     assert m.active_models["audio"] == "audio-paper-1" and m.audio.decision == "vote"
     folder = Path(out["model_dir"])
@@ -125,6 +127,8 @@ def test_folds_and_windows(tiny: Dataset) -> None:
         "cv",
     )
     assert 0.0 <= out["cv_accuracy"] <= 1.0
+    low, high = out["cv_accuracy_ci"]
+    assert low <= out["cv_accuracy"] <= high
     metrics = json.loads((Path(out["model_dir"]) / "metrics.json").read_text())
     assert metrics["folds"] == 3 and len(metrics["cv_folds"]) == 3
 

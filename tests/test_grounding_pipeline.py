@@ -65,6 +65,8 @@ def test_tables(toy: Dataset) -> None:
 def test_train_outputs_and_manifest(toy: Dataset, trained: dict) -> None:
     assert set(trained) >= {"model_dir", "val_tra", "train_seconds"}
     assert 0.0 <= trained["val_tra"] <= 1.0
+    low, high = trained["val_tra_ci"]
+    assert 0.0 <= low <= trained["val_tra"] <= high <= 1.0
     folder = Path(trained["model_dir"])
     for name in ("weights.pt", "config.json", "vocab.json", "checkpoint.pt"):
         assert (folder / name).is_file()

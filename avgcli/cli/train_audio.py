@@ -83,8 +83,15 @@ def command(
         if json_:
             print_json(result)
         else:
-            cv = f", cross-validated {result['cv_accuracy']:.3f}" if "cv_accuracy" in result else ""
+            from avgcli.stats import fmt
+
+            cv = (
+                f", cross-validated {fmt(result['cv_accuracy'], result.get('cv_accuracy_ci'))}"
+                if "cv_accuracy" in result
+                else ""
+            )
+            val = fmt(result["val_accuracy"], result.get("val_accuracy_ci"))
             console.print(
-                f"val accuracy {result['val_accuracy']:.3f}{cv} in "
+                f"val accuracy {val} (the best epoch's; 95 % CI over the bottles){cv} in "
                 f"{result['train_seconds']:.1f} s -> {result['model_dir']}"
             )

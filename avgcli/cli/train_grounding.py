@@ -67,7 +67,10 @@ def command(
         if json_:
             print_json(result)
         else:
+            from avgcli.stats import fmt
+
             console.print(
-                f"val TRA {result['val_tra']:.3f} in {result['train_seconds']:.1f} s "
+                f"val TRA {fmt(result['val_tra'], result.get('val_tra_ci'))} "
+                f"in {result['train_seconds']:.1f} s "
                 f"-> {result['model_dir']}"
             )

@@ -570,13 +570,19 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                 if cfg.activate:
                     m.active_models["audio"] = name
                     m.audio.decision = recipe.decision
+        from avgcli.stats import wilson  # 95 % intervals over the bottles (issue 12)
+
+        n_val = len(np.unique(data.groups[val_clips]))
         result = {
             "model_dir": str(folder),
             "val_accuracy": round(res.best_val, 4),
+            "val_accuracy_ci": wilson(min(res.best_val * n_val, n_val), n_val),
             "train_seconds": round(train_seconds, 2),
         }
         if "cv_accuracy" in metrics:
+            n_all = len(np.unique(data.groups))
             result["cv_accuracy"] = round(metrics["cv_accuracy"], 4)
+            result["cv_accuracy_ci"] = wilson(min(metrics["cv_accuracy"] * n_all, n_all), n_all)
         return result
     finally:
         dist_utils.shutdown(info)

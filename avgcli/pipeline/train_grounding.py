@@ -76,6 +76,7 @@ def run_train_grounding(
     if info.is_main:
         val = evaluate_split(ds, outcome.net.cpu(), outcome.vocab, "val")
         result["val_tra"] = val["tra_all"]
+        result["val_tra_ci"] = val["tra_all_ci"]  # bootstrap over the validation scenes
         result["val_tra_by_scene"] = val["tra"]
         result["val_map50"] = val["map50"]
         result["steps"] = outcome.steps
