@@ -14,6 +14,10 @@ Two cases, one rule each:
   agrees (``p`` is 0 or 1, the bootstrap has no spread) ``n_eff`` is the number of clusters, so
   a perfect score on 48 scenes reads [0.926, 1], never [1, 1].
 
+A difference between two systems on the same items (ours minus the paper's, paired) gets
+Newcombe's square-and-add interval for paired proportions, at the same effective sample size
+where items share clusters (:func:`paired_difference`).
+
 Intervals are ``[low, high]`` lists of fractions rounded to 4 places, or ``None`` where nothing
 was measured (``n = 0``), so JSON stays strict. :func:`with_ci` puts ``x_ci`` beside every
 figure ``x`` of a row; :func:`fmt` writes "83.3 % [70.1, 91.2]" for tables.
@@ -113,6 +117,80 @@ def clustered_ci(
     return wilson(float(v.mean()) * n, n)
 
 
+def newcombe_paired(a: float, b: float, c: float, d: float, z: float = Z95) -> Interval:
+    """Newcombe's square-and-add interval (1998, method 10) for ``p1 - p2`` of paired 0/1
+    outcomes: ``a`` items where both succeed, ``b`` only the first, ``c`` only the second,
+    ``d`` neither (counts may be fractional). ``None`` for no items."""
+    n = a + b + c + d
+    if n <= 0:
+        return None
+    p1, p2 = (a + b) / n, (a + c) / n
+    w1, w2 = wilson(a + b, n, z), wilson(a + c, n, z)
+    assert w1 is not None and w2 is not None
+    (l1, u1), (l2, u2) = w1, w2
+    margins = (a + b) * (c + d) * (a + c) * (b + d)
+    phi = 0.0
+    if margins > 0:
+        cross = a * d - b * c
+        if cross > n / 2:
+            phi = (cross - n / 2) / math.sqrt(margins)
+        elif cross < 0:
+            phi = cross / math.sqrt(margins)
+    est = p1 - p2
+    down1, up1, down2, up2 = p1 - l1, u1 - p1, p2 - l2, u2 - p2
+    low = est - math.sqrt(max(0.0, down1**2 + up2**2 - 2 * phi * down1 * up2))
+    high = est + math.sqrt(max(0.0, down2**2 + up1**2 - 2 * phi * down2 * up1))
+    return [round(max(-1.0, low), 4), round(min(1.0, high), 4)]
+
+
+def paired_difference(
+    first: Sequence[float | bool],
+    second: Sequence[float | bool],
+    clusters: Sequence[Hashable] | None = None,
+    draws: int = BOOTSTRAP_DRAWS,
+    seed: int = 0,
+) -> tuple[float | None, Interval]:
+    """``mean(first) - mean(second)`` of paired 0/1 outcomes (item ``i`` of both systems on
+    the same instruction or episode) and its 95 % interval: :func:`newcombe_paired`, with the
+    counts scaled to the effective sample size where items share ``clusters`` (as in
+    :func:`clustered_ci`: ``n_eff = Var_iid / Var*`` of the difference, ``Var*`` from a
+    bootstrap over whole clusters, clamped to [clusters, items]). ``(None, None)`` for no
+    items."""
+    x1 = np.asarray(first, dtype=np.float64)
+    x2 = np.asarray(second, dtype=np.float64)
+    if len(x1) != len(x2):
+        raise ValueError("paired_difference: both systems need the same items")
+    n = len(x1)
+    if n == 0:
+        return None, None
+    a = float(np.sum((x1 == 1) & (x2 == 1)))
+    b = float(np.sum((x1 == 1) & (x2 == 0)))
+    c = float(np.sum((x1 == 0) & (x2 == 1)))
+    d = n - a - b - c
+    scale = 1.0
+    if clusters is not None:
+        _, inv = np.unique(np.asarray([repr(k) for k in clusters]), return_inverse=True)
+        k = int(inv.max()) + 1
+        n_eff = float(k)
+        diff = x1 - x2
+        theta = float(diff.mean())
+        var_iid = (float(np.mean(diff != 0)) - theta**2) / n
+        if k < n and var_iid > 0:
+            sums = np.bincount(inv, weights=diff, minlength=k)
+            sizes = np.bincount(inv, minlength=k).astype(np.float64)
+            rng = np.random.default_rng(seed)
+            picks = rng.integers(0, k, size=(draws, k))
+            w = np.zeros((draws, k))
+            np.add.at(w, (np.arange(draws)[:, None], picks), 1.0)
+            var = float(((w @ sums) / (w @ sizes)).var())
+            n_eff = n if var <= 0 else min(n, max(k, var_iid * n / var))
+        elif k == n:
+            n_eff = float(n)
+        scale = n_eff / n
+    ci = newcombe_paired(a * scale, b * scale, c * scale, d * scale)
+    return round(float(x1.mean() - x2.mean()), 4), ci
+
+
 def with_ci(row: dict[str, Any], intervals: dict[str, Interval]) -> dict[str, Any]:
     """``row`` with ``x_ci`` inserted right after each figure ``x`` of ``intervals``."""
     out: dict[str, Any] = {}
@@ -132,6 +210,16 @@ def strict(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [strict(v) for v in obj]
     return obj
+
+
+def fmt_points(d: float | None, ci: Interval = None) -> str:
+    """A difference of fractions in percentage points: ``"+8.3 pts [-2.1, +18.0]"``."""
+    if d is None or d != d:
+        return "-"
+    s = f"{100 * d:+.1f} pts"
+    if ci is not None:
+        s += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+    return s
 
 
 def fmt(x: float | None, ci: Interval = None, digits: int = 1) -> str:

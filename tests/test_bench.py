@@ -101,6 +101,11 @@ def test_eval_offline_compare_pairs_the_systems(
     assert [s["model"] for s in cmp["systems"]] == ["audio-paper", "audio-best"]
     assert [s["method"] for s in cmp["systems"]] == ["vote", "fusion"]
     assert cmp["paired"]["shared_clips"] > 0 and cmp["paired"]["mismatched_clips"] == 0
+    for g, p, o in zip(cmp["ours_minus_paper"], paper, ours, strict=True):
+        assert g["scene"] == p["scene"] and g["n"] == p["n"]
+        assert g["otsr"] == pytest.approx(o["otsr"] - p["otsr"], abs=1e-3)
+        low, high = g["otsr_ci"]
+        assert -1.0 <= low <= g["otsr"] <= high <= 1.0
     # Table I side by side and the grounding, each figure with its interval.
     for t in out["compare"].values():
         _ordered(t["average"], "all")
@@ -150,6 +155,10 @@ def test_run_task_compare_runs_the_three_systems_on_the_same_episodes(
         assert r["episodes"] == 2 and set(r) >= {"otsr", "otsr_ci", "actions_per_task"}
         _ordered(r, "otsr")
     assert rows[1]["actions_per_task"] == 0.0
+    gain = out["ours_minus_paper"]
+    assert gain["episodes"] == 2
+    assert gain["otsr"] == pytest.approx(rows[2]["otsr"] - rows[0]["otsr"], abs=1e-3)
+    assert gain["otsr_ci"][0] <= gain["otsr"] <= gain["otsr_ci"][1]
     assert rows[0]["actions_per_task"] >= 4.0  # the paper's system hears all four actions
     begins = [s for s in read_trace(trace / "trace.jsonl") if s["step"] == "episode"]
     by_system: dict[str, list[str]] = {}

@@ -60,3 +60,40 @@ def test_helpers_keep_json_strict() -> None:
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": {"d": 0.5}}
     assert fmt(0.5, [0.25, 0.75]) == "50.0 % [25.0, 75.0]"
     assert fmt(math.nan) == "-" and fmt(None) == "-"
+
+
+def test_newcombe_paired_matches_textbook() -> None:
+    """Fagerland, Lydersen & Laake, Statistical Analysis of Contingency Tables (2017), Ch. 8:
+    complete response before/after consolidation therapy (Cavo et al. 2012),
+    [[59, 6], [16, 80]] -> -0.0621 (95 % CI -0.1186 to -0.0046)."""
+    from avgcli.stats import newcombe_paired, paired_difference
+
+    assert newcombe_paired(59, 6, 16, 80) == pytest.approx([-0.1186, -0.0046], abs=1e-4)
+    first = [1] * 59 + [1] * 6 + [0] * 16 + [0] * 80
+    second = [1] * 59 + [0] * 6 + [1] * 16 + [0] * 80
+    d, ci = paired_difference(first, second)
+    assert d == pytest.approx(-0.0621, abs=1e-4) and ci == newcombe_paired(59, 6, 16, 80)
+    assert newcombe_paired(0, 0, 0, 0) is None
+
+
+def test_paired_difference_clusters_and_agreement() -> None:
+    from avgcli.stats import fmt_points, paired_difference
+
+    a = [1.0] * 30 + [0.0] * 10
+    b = [1.0] * 20 + [0.0] * 20
+    d, (low, high) = paired_difference(a, b)  # type: ignore[misc]
+    assert d == 0.25 and low < 0.25 < high
+    # Two systems that agree everywhere: no difference seen, but not a zero-width interval.
+    d0, (l0, h0) = paired_difference([1, 0, 1] * 10, [1, 0, 1] * 10)  # type: ignore[misc]
+    assert d0 == 0.0 and l0 < 0 < h0
+    assert paired_difference([], []) == (None, None)
+    # Clusters of three copies: about as wide as the 40 distinct items, not as 120.
+    _, one = paired_difference(a, b)
+    _, copies = paired_difference(a * 3, b * 3, clusters=list(range(40)) * 3)
+    _, naive = paired_difference(a * 3, b * 3)
+    assert one is not None and copies is not None and naive is not None
+    assert copies[1] - copies[0] == pytest.approx(one[1] - one[0], abs=0.03)
+    assert naive[1] - naive[0] < copies[1] - copies[0] - 0.05
+    with pytest.raises(ValueError):
+        paired_difference([1, 0], [1])
+    assert fmt_points(0.083, [-0.021, 0.18]) == "+8.3 pts [-2.1, +18.0]"

@@ -22,7 +22,7 @@ from avgcli.cli.common import (
 )
 from avgcli.drivers.registry import parse_options
 from avgcli.pipeline.run_task import PolicyReport, RunTaskConfig, RunTaskResult, run_task
-from avgcli.stats import fmt
+from avgcli.stats import fmt, fmt_points
 
 PAPER_ONLINE = (
     "paper, online: audio-visual OTSR 45.4 % / 41.2 % (scenes 1 / 2), no-audio 24.7 % / 22.3 %"
@@ -52,6 +52,14 @@ def _table(result: RunTaskResult) -> Table:
         table.add_row(
             _label(r), str(len(r.episodes)), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"
         )
+    gain = result.ours_minus_paper()
+    if gain is not None:
+        table.add_row(
+            "ours − paper (paired)",
+            str(gain["episodes"]),
+            fmt_points(gain["otsr"], gain["otsr_ci"]),
+            f"{gain['actions_per_task']:+.2f}",
+        )
     return table
 
 
@@ -72,6 +80,16 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
         [_label(r), len(r.episodes), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"]
         for r in result.reports
     ]
+    gain = result.ours_minus_paper()
+    if gain is not None:
+        rows.append(
+            [
+                "**ours − paper (paired by episode)**",
+                gain["episodes"],
+                f"**{fmt_points(gain['otsr'], gain['otsr_ci'])}**",
+                f"{gain['actions_per_task']:+.2f}",
+            ]
+        )
     md = markdown_table(["system", "episodes", "OTSR [95 % CI]", "sound actions / task"], rows)
     rep.add_section(
         title,
@@ -80,6 +98,8 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
     )
     key = f"online.scene{scene}" if scene is not None else "online.any"
     rep.set(key, [r.to_json(result.trace) for r in result.reports])
+    if gain is not None:
+        rep.set(f"{key}_ours_minus_paper", gain)
     return rep.write()
 
 
@@ -174,6 +194,7 @@ def command(
                 print_json(
                     {
                         "compare": [r.to_json(result.trace) for r in result.reports],
+                        "ours_minus_paper": result.ours_minus_paper(),
                         "trace": result.trace,
                     }
                 )

@@ -30,7 +30,7 @@ from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
-from avgcli.stats import clustered_ci, fmt
+from avgcli.stats import clustered_ci, fmt, fmt_points, paired_difference
 from avgcli.tables import read_table
 from avgcli.task.episode import judge, run_episode
 from avgcli.task.score import grounding_correct
@@ -79,8 +79,10 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
     """Table III for the paper's system and ours on the same instructions, scenes, groundings
     and drawn clips (:mod:`avgcli.pipeline.systems`).
 
-    Returns ``{"paper": [rows], "ours": [rows], "systems": [...], "paired": {"instructions": n,
-    "shared_clips": k, "mismatched_clips": 0}}``; rows as in :func:`run_table3`. A clip is
+    Returns ``{"paper": [rows], "ours": [rows], "ours_minus_paper": [{"scene", "otsr",
+    "otsr_ci", "actions_per_task", "n"}], "systems": [...], "paired": {"instructions": n,
+    "shared_clips": k, "mismatched_clips": 0}}``; rows as in :func:`run_table3`; the OTSR
+    difference is paired by instruction (:func:`avgcli.stats.paired_difference`). A clip is
     *shared* when both systems performed the same action on the same bottle of the same
     instruction; ``mismatched_clips`` counts shared ones where they heard different clips
     (always 0: the replay driver draws by bottle and action, not by call order).
@@ -91,8 +93,26 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
     mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
     systems = pick_systems(mds, cfg.paper_model, cfg.audio_model, "--model", no_audio=False)
     listeners = {s.name: build_listener(s, mds) for s in systems}
-    rows, paired = _evaluate(cfg, ds, listeners, progress)
-    return {**rows, "systems": [s.to_json() for s in systems], "paired": paired}
+    rows, paired, raw = _evaluate(cfg, ds, listeners, progress)
+    gain = []
+    for st_id in sorted(raw["ours"]):
+        o, p = raw["ours"][st_id], raw["paper"][st_id]
+        d, ci = paired_difference(o["otsr"], p["otsr"], o["scene"])
+        gain.append(
+            {
+                "scene": st_id,
+                "otsr": d,
+                "otsr_ci": ci,
+                "actions_per_task": round(_mean(o["actions"]) - _mean(p["actions"]), 4),
+                "n": len(o["otsr"]),
+            }
+        )
+    return {
+        **rows,
+        "ours_minus_paper": gain,
+        "systems": [s.to_json() for s in systems],
+        "paired": paired,
+    }
 
 
 def _test_instructions(cfg: Table3Config, ds: Dataset) -> list[dict[str, Any]]:
@@ -132,7 +152,7 @@ class _Logged(ReplayDriver):
 
 def _evaluate(
     cfg: Table3Config, ds: Dataset, listeners: dict[str, Any], progress: Progress | None
-) -> tuple[dict[str, list[dict[str, Any]]], dict[str, int]]:
+) -> tuple[dict[str, list[dict[str, Any]]], dict[str, int], dict[str, Any]]:
     """Rows per system name of ``listeners``, each instruction grounded once and every system
     run on it from the same start (scene, episode seed, clip draws)."""
     from avgcli.grounding.infer import Grounder
@@ -195,7 +215,7 @@ def _evaluate(
             progress(len(instr), len(instr), "done")
     finally:
         driver.disconnect()
-    return {name: _rows(m, st) for name, st in stats.items()}, paired
+    return {name: _rows(m, st) for name, st in stats.items()}, paired, stats
 
 
 def _rows(m: Any, stats: dict[int, dict[str, list[Any]]]) -> list[dict[str, Any]]:
@@ -283,6 +303,7 @@ def table3_compare_markdown(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     ours = {r["scene"]: r for r in result["ours"]}
+    gain = {r["scene"]: r for r in result.get("ours_minus_paper", [])}
     for r in result["paper"]:
         sc = r["scene"]
         p = TABLE3_PAPER.get(sc)
@@ -301,12 +322,21 @@ def table3_compare_markdown(result: dict[str, Any]) -> str:
                 f"{_pct(row['otsr'], row.get('otsr_ci'))} | "
                 f"{_num(row['actions_per_task'])} | {row['n']} |"
             )
+        g = gain.get(sc)
+        if g is not None:
+            lines.append(
+                f"| scene{sc} | {kind} | **ours − paper's system** | (same grounding) | | "
+                f"**{fmt_points(g['otsr'], g.get('otsr_ci'))}** | "
+                f"{g['actions_per_task']:+.2f} | {g['n']} |"
+            )
     used = "; ".join(_describe(s) for s in result.get("systems", []))
     pair = result.get("paired", {})
     return "\n".join(lines) + (
         f"\n\nSystems: {used}. Both ran on the same {pair.get('instructions', '?')} "
         f"instructions, groundings and clip draws ({pair.get('shared_clips', 0)} clips heard by "
-        f"both, {pair.get('mismatched_clips', 0)} differing). {CI_NOTE}"
+        f"both, {pair.get('mismatched_clips', 0)} differing). {CI_NOTE} The difference is "
+        "paired by instruction: Newcombe's interval for paired proportions at the same "
+        "effective sample size."
     )
 
 

@@ -98,6 +98,28 @@ class RunTaskResult:
     error: str | None = None
     interrupted: bool = False
 
+    def ours_minus_paper(self) -> dict[str, Any] | None:
+        """``--compare``: OTSR of ``ours`` minus ``paper``, paired by episode (both judged),
+        with its 95 % interval (Newcombe, paired); None without both systems."""
+        from avgcli.stats import paired_difference
+
+        by = {r.system: r for r in self.reports if r.system is not None}
+        if "ours" not in by or "paper" not in by:
+            return None
+        pairs = [
+            (float(o), float(p))
+            for o, p in zip(by["ours"].successes, by["paper"].successes, strict=False)
+            if o is not None and p is not None
+        ]
+        d, ci = paired_difference([o for o, _ in pairs], [p for _, p in pairs])
+        actions = by["ours"].actions_per_task - by["paper"].actions_per_task
+        return {
+            "otsr": d,
+            "otsr_ci": ci,
+            "actions_per_task": round(actions, 3),
+            "episodes": len(pairs),
+        }
+
 
 def make_listener(
     policy: str,
