@@ -256,3 +256,14 @@ def test_eval_offline_bench_is_a_larger_fresh_test_set(both: Path, tmp_path: Pat
     assert again["bench"]["seed"] == b["seed"]
     r = runner.invoke(app, [*args[:6], "4", *args[7:]])
     assert r.exit_code == 2 and "remove the folder" in r.output
+    r = runner.invoke(app, [*args, "--bench-seed", str(parent.manifest.provenance.seed)])
+    assert r.exit_code == 2 and "the data set's own seed" in r.output
+
+
+@pytest.mark.slow
+def test_eval_offline_bench_seed_makes_a_second_set(both: Path) -> None:
+    out = avg("eval-offline", "-d", str(both), "--audio-only", "--compare", "--bench",
+              "--bench-scale", "1", "--bench-seed", "1234")
+    assert out["bench"]["seed"] == 1234 and out["bench"]["dataset"] == str(both / "bench-seed1234")
+    _ordered(out["bench"]["compare"]["best"]["average"], "all")
+    assert "table3_compare" not in out["bench"]

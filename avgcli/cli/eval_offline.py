@@ -82,6 +82,14 @@ def command(
     bench_scale: Annotated[
         int, typer.Option("--bench-scale", help="--bench: times the test split.")
     ] = 10,
+    bench_seed: Annotated[
+        int | None,
+        typer.Option(
+            "--bench-seed",
+            help="--bench: another bench set from this seed, in DATASET/bench-seedN/ "
+            "(default: one derived from the data set's seed, in DATASET/bench/).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -115,6 +123,7 @@ def command(
             paper_model=paper_model,
             bench=bench,
             bench_scale=bench_scale,
+            bench_seed=bench_seed,
         )
         with progress_bar("eval-offline", enabled=not json_) as update:
             result = run_eval_offline(cfg, progress=update)

@@ -10,7 +10,9 @@ data set's own test split, recorded from fresh seeds into a separate data set fo
 * scenes: ``K x`` the recorded test scenes of each scene type; instructions: ``K x`` the test
   instructions of each instruction type, drawn on them with every phrasing (held-out ones too);
 * seeds: the bench data set's seed is ``stable_seed(parent seed, "bench")``, so no bench
-  bottle or scene is one of the data set's own (train, val or test).
+  bottle or scene is one of the data set's own (train, val or test); ``--bench-seed N`` makes
+  another bench set from seed N in ``DATASET/bench-seedN/`` (a second seed that played no part
+  in the design).
 
 Nothing of the parent data set changes: its models are evaluated on the bench set as they are
 (active listening still calibrates on the parent's validation split). The first run records and
@@ -22,6 +24,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from avgcli.errors import UsageError
@@ -36,12 +39,23 @@ BENCH_DIR = "bench"
 STAMP = "bench.json"
 
 
-def bench_plan(parent: Dataset, scale: int) -> dict[str, Any]:
+def bench_folder(parent: Dataset, seed: int | None = None) -> Path:
+    """``DATASET/bench`` for the default seed, ``DATASET/bench-seed<N>`` for ``--bench-seed N``."""
+    return parent.root / (BENCH_DIR if seed is None else f"{BENCH_DIR}-seed{seed}")
+
+
+def bench_plan(parent: Dataset, scale: int, seed: int | None = None) -> dict[str, Any]:
     """What the bench set holds: ``{"scale", "seed", "takes", "scenes": {type: n},
-    "instructions": {itype: n}}``, ``scale`` times the parent's test split."""
+    "instructions": {itype: n}}``, ``scale`` times the parent's test split, from ``seed``
+    (default ``stable_seed(parent seed, "bench")``)."""
     if scale < 1:
         raise UsageError(f"--bench-scale {scale} must be at least 1")
     m = parent.manifest
+    if seed is not None and seed == m.provenance.seed:
+        raise UsageError(
+            f"--bench-seed {seed} is the data set's own seed; its bottles and scenes would be "
+            "the data set's own. Pick another seed"
+        )
     if "audio" in m.tables:
         t = read_table(parent, "audio", columns=["object", "take", "split"]).to_pydict()
         groups = {(o, k) for o, k, s in zip(t["object"], t["take"], t["split"], strict=True)
@@ -65,7 +79,7 @@ def bench_plan(parent: Dataset, scale: int) -> dict[str, Any]:
     return {
         "scale": scale,
         "parent_seed": m.provenance.seed,
-        "seed": stable_seed(m.provenance.seed, "bench"),
+        "seed": stable_seed(m.provenance.seed, "bench") if seed is None else seed,
         "takes": scale * per_content,
         "scenes": {str(k): v for k, v in sorted(scenes.items())},
         "instructions": instructions,
@@ -90,7 +104,9 @@ def _bench_manifest(m: Manifest, plan: dict[str, Any]) -> Manifest:
     return b
 
 
-def prepare_bench(parent: Dataset, scale: int, progress: Progress | None = None) -> Dataset:
+def prepare_bench(
+    parent: Dataset, scale: int, progress: Progress | None = None, seed: int | None = None
+) -> Dataset:
     """The bench data set of ``parent`` (recorded and built on the first call).
 
     Raises:
@@ -100,8 +116,8 @@ def prepare_bench(parent: Dataset, scale: int, progress: Progress | None = None)
     from avgcli.pipeline.build_dataset import BuildDatasetConfig, run_build_dataset
     from avgcli.pipeline.record import RecordConfig, run_record
 
-    plan = bench_plan(parent, scale)
-    folder = parent.root / BENCH_DIR
+    plan = bench_plan(parent, scale, seed)
+    folder = bench_folder(parent, seed)
     stamp = folder / STAMP
     if stamp.is_file():
         old = json.loads(stamp.read_text())
@@ -142,6 +158,7 @@ def run_bench(
     models: dict[str, Any],
     report: Any,
     progress: Progress | None = None,
+    seed: int | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Evaluate ``parent``'s models on its bench set: Table I (``parts["table1"]``), the
     grounding TRA (``parts["grounding"]``) and Table III (``parts["table3"]``).
@@ -154,7 +171,7 @@ def run_bench(
     from avgcli.audio.table import load_audio
     from avgcli.pipeline.eval_audio import compare_markdown, evaluate_model, table1_markdown
 
-    bench = prepare_bench(parent, scale, progress)
+    bench = prepare_bench(parent, scale, progress, seed)
     plan = json.loads((bench.root / STAMP).read_text())
     out: dict[str, Any] = {
         "dataset": str(bench.root),
@@ -164,7 +181,7 @@ def run_bench(
         "scenes": plan["scenes"],
     }
     md: list[str] = []
-    head = f"Bench ({scale}x the test split, fresh seed {plan['seed']})"
+    head = f"Bench ({scale}x the test split, seed {plan['seed']})"
     if parts.get("table1") and "audio" in bench.manifest.tables:
         data = load_audio(bench)
         tables = {}

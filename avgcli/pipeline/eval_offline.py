@@ -44,6 +44,7 @@ class EvalOfflineConfig:
     paper_model: str | None = None  # --compare: the paper system's audio model
     bench: bool = False  # also evaluate on the bench set (avgcli.pipeline.bench)
     bench_scale: int = 10  # the bench set is this many times the test split
+    bench_seed: int | None = None  # another bench set from this seed (DATASET/bench-seedN)
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -162,6 +163,7 @@ def _bench(
         },
         rep,
         progress,
+        cfg.bench_seed,
     )
     rep.write()
     md.append(text)
