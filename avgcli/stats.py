@@ -20,7 +20,7 @@ where items share clusters (:func:`paired_difference`).
 
 Intervals are ``[low, high]`` lists of fractions rounded to 4 places, or ``None`` where nothing
 was measured (``n = 0``), so JSON stays strict. :func:`with_ci` puts ``x_ci`` beside every
-figure ``x`` of a row; :func:`fmt` writes "83.3 % [70.1, 91.2]" for tables.
+figure ``x`` of a row; :func:`fmt` writes "72.9 % [59.0, 83.4]" (35 of 48) for tables.
 """
 
 from __future__ import annotations
@@ -118,7 +118,8 @@ def clustered_ci(
 
 
 def newcombe_paired(a: float, b: float, c: float, d: float, z: float = Z95) -> Interval:
-    """Newcombe's square-and-add interval (1998, method 10) for ``p1 - p2`` of paired 0/1
+    """Newcombe's square-and-add interval (Newcombe 1998; Fagerland, Lydersen & Laake 2017,
+    ch. 8) for ``p1 - p2`` of paired 0/1
     outcomes: ``a`` items where both succeed, ``b`` only the first, ``c`` only the second,
     ``d`` neither (counts may be fractional). ``None`` for no items."""
     n = a + b + c + d
@@ -223,7 +224,7 @@ def fmt_points(d: float | None, ci: Interval = None) -> str:
 
 
 def fmt(x: float | None, ci: Interval = None, digits: int = 1) -> str:
-    """``x`` as a percentage with its interval: ``"83.3 % [70.1, 91.2]"``; ``"-"`` for none."""
+    """``x`` as a percentage with its interval, ``"72.9 % [59.0, 83.4]"``; ``"-"`` for none."""
     if x is None or x != x:
         return "-"
     s = f"{100 * x:.{digits}f} %"
