@@ -19,8 +19,8 @@ Newcombe's square-and-add interval for paired proportions, at the same effective
 where items share clusters (:func:`paired_difference`).
 
 Intervals are ``[low, high]`` lists of fractions rounded to 4 places, or ``None`` where nothing
-was measured (``n = 0``), so JSON stays strict. :func:`with_ci` puts ``x_ci`` beside every
-figure ``x`` of a row; :func:`fmt` writes "72.9 % [59.0, 83.4]" (35 of 48) for tables.
+was measured (``n = 0``), so JSON stays strict. :func:`fmt` writes a figure with its interval,
+"72.9 % [59.0, 83.4]" (35 of 48 bottles), for tables.
 """
 
 from __future__ import annotations
@@ -66,6 +66,17 @@ def proportion_ci(values: Sequence[float | bool]) -> Interval:
     return wilson(float(v.sum()), float(len(v))) if len(v) else None
 
 
+def _bootstrap_var(v: np.ndarray, inv: np.ndarray, k: int, draws: int, seed: int) -> float:
+    """Variance of ``sum(v) / len(v)`` over ``draws`` resamples of the ``k`` clusters
+    (``inv[i]``: the cluster of item ``i``), drawn with replacement, seeded."""
+    sums = np.bincount(inv, weights=v, minlength=k)
+    sizes = np.bincount(inv, minlength=k).astype(np.float64)
+    picks = np.random.default_rng(seed).integers(0, k, size=(draws, k))
+    w = np.zeros((draws, k))
+    np.add.at(w, (np.arange(draws)[:, None], picks), 1.0)  # times each cluster was drawn
+    return float(((w @ sums) / (w @ sizes)).var())
+
+
 def effective_n(
     values: Sequence[float | bool],
     clusters: Sequence[Hashable],
@@ -88,14 +99,7 @@ def effective_n(
     p = float(v.mean())
     if p <= 0.0 or p >= 1.0 or n_clusters == len(v):
         return float(n_clusters if p <= 0.0 or p >= 1.0 else len(v))
-    sums = np.bincount(inv, weights=v, minlength=n_clusters)
-    sizes = np.bincount(inv, minlength=n_clusters).astype(np.float64)
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, n_clusters, size=(draws, n_clusters))
-    w = np.zeros((draws, n_clusters))
-    np.add.at(w, (np.arange(draws)[:, None], picks), 1.0)
-    boot = (w @ sums) / (w @ sizes)
-    var = float(boot.var())
+    var = _bootstrap_var(v, inv, n_clusters, draws, seed)
     if var <= 0.0:
         return float(n_clusters)
     return float(min(len(v), max(n_clusters, p * (1 - p) / var)))
@@ -177,29 +181,13 @@ def paired_difference(
         theta = float(diff.mean())
         var_iid = (float(np.mean(diff != 0)) - theta**2) / n
         if k < n and var_iid > 0:
-            sums = np.bincount(inv, weights=diff, minlength=k)
-            sizes = np.bincount(inv, minlength=k).astype(np.float64)
-            rng = np.random.default_rng(seed)
-            picks = rng.integers(0, k, size=(draws, k))
-            w = np.zeros((draws, k))
-            np.add.at(w, (np.arange(draws)[:, None], picks), 1.0)
-            var = float(((w @ sums) / (w @ sizes)).var())
+            var = _bootstrap_var(diff, inv, k, draws, seed)
             n_eff = n if var <= 0 else min(n, max(k, var_iid * n / var))
         elif k == n:
             n_eff = float(n)
         scale = n_eff / n
     ci = newcombe_paired(a * scale, b * scale, c * scale, d * scale)
     return round(float(x1.mean() - x2.mean()), 4), ci
-
-
-def with_ci(row: dict[str, Any], intervals: dict[str, Interval]) -> dict[str, Any]:
-    """``row`` with ``x_ci`` inserted right after each figure ``x`` of ``intervals``."""
-    out: dict[str, Any] = {}
-    for key, value in row.items():
-        out[key] = value
-        if key in intervals:
-            out[f"{key}_ci"] = intervals[key]
-    return out
 
 
 def strict(obj: Any) -> Any:

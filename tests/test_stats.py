@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from avgcli.stats import clustered_ci, effective_n, fmt, proportion_ci, strict, wilson, with_ci
+from avgcli.stats import clustered_ci, effective_n, fmt, proportion_ci, strict, wilson
 
 
 @pytest.mark.parametrize(
@@ -53,8 +53,6 @@ def test_clustered_ci_limits() -> None:
 
 
 def test_helpers_keep_json_strict() -> None:
-    row = with_ci({"scene": 1, "tra": 0.5, "n": 4}, {"tra": [0.15, 0.85]})
-    assert list(row) == ["scene", "tra", "tra_ci", "n"]
     text = json.dumps(strict({"a": math.nan, "b": [1.0, math.inf], "c": {"d": 0.5}}),
                       allow_nan=False)
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": {"d": 0.5}}
