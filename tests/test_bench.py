@@ -83,11 +83,38 @@ def _oracle_grounding(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_eval_offline_compare_pairs_the_systems(
     both: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from avgcli.drivers.replay import ReplayDriver
+
     _oracle_grounding(monkeypatch)
+    # An independent record of what each run heard: per use_scene call (one per instruction
+    # and system), the clips served per (bottle, action).
+    runs: list[tuple[int, dict[tuple[str, str], list[str]]]] = []
+    use_scene, perform = ReplayDriver.use_scene, ReplayDriver.perform
+
+    def spy_use(self: ReplayDriver, rgb: Any, depth: Any, layout: Any, seed: int) -> None:
+        runs.append((seed, {}))
+        use_scene(self, rgb, depth, layout, seed)
+
+    def spy_perform(self: ReplayDriver, action: Any) -> Any:
+        clip = perform(self, action)
+        runs[-1][1].setdefault((self._held.id, action.name), []).append(clip.meta["source"])
+        return clip
+
+    monkeypatch.setattr(ReplayDriver, "use_scene", spy_use)
+    monkeypatch.setattr(ReplayDriver, "perform", spy_perform)
     out = avg(
         "eval-offline", "-d", str(both), "--compare", "--limit", "12",
         "--report", str(tmp_path / "rep"),
     )
+    assert len(runs) == 2 * out["table3_compare"]["paired"]["instructions"]
+    shared = 0
+    for (seed_p, heard_p), (seed_o, heard_o) in zip(runs[0::2], runs[1::2], strict=True):
+        assert seed_p == seed_o  # the same instruction, the same start
+        for key in set(heard_p) & set(heard_o):
+            k = min(len(heard_p[key]), len(heard_o[key]))
+            assert heard_p[key][:k] == heard_o[key][:k]
+            shared += 1
+    assert shared > 0
     cmp = out["table3_compare"]
     assert "table3" not in out
     paper, ours = cmp["paper"], cmp["ours"]
