@@ -278,11 +278,15 @@ def test_eval_offline_bench_is_a_larger_fresh_test_set(both: Path, tmp_path: Pat
                                if r.kind == "scene" and r.split == "test")
     assert not own & set(new)
     assert bench.manifest.provenance.seed != parent.manifest.provenance.seed
-    # A second run reuses the set; another scale is refused until the folder is removed.
-    again = avg(*args)
-    assert again["bench"]["seed"] == b["seed"]
-    r = runner.invoke(app, [*args[:6], "4", *args[7:]])
-    assert r.exit_code == 2 and "remove the folder" in r.output
+    # A second run reuses the set; another scale is refused (before anything is evaluated)
+    # until the folder is removed.
+    stamp = (both / "bench" / "bench.json").stat().st_mtime_ns
+    again = avg("eval-offline", "-d", str(both), "--audio-only", "--bench", "--bench-scale", "2")
+    assert again["bench"]["seed"] == b["seed"] and again["bench"]["bottles"] == b["bottles"]
+    assert (both / "bench" / "bench.json").stat().st_mtime_ns == stamp
+    report = tmp_path / "refused"
+    r = runner.invoke(app, [*args[:6], "4", "--report", str(report)])
+    assert r.exit_code == 2 and "remove the folder" in r.output and not report.exists()
     r = runner.invoke(app, [*args, "--bench-seed", str(parent.manifest.provenance.seed)])
     assert r.exit_code == 2 and "the data set's own seed" in r.output
 

@@ -104,6 +104,31 @@ def _bench_manifest(m: Manifest, plan: dict[str, Any]) -> Manifest:
     return b
 
 
+def check_bench(
+    parent: Dataset, scale: int, seed: int | None = None
+) -> tuple[dict[str, Any], bool]:
+    """``(plan, built)``: the bench plan and whether its folder already holds it, built.
+
+    Raises:
+        UsageError: bad ``scale`` or ``seed``, or the folder holds another bench set (made with
+            another scale or from other test splits) or something else.
+    """
+    plan = bench_plan(parent, scale, seed)
+    folder = bench_folder(parent, seed)
+    stamp = folder / STAMP
+    if stamp.is_file():
+        old = json.loads(stamp.read_text())
+        if {k: old.get(k) for k in plan} != plan:
+            raise UsageError(
+                f"{folder} holds a bench set made with --bench-scale {old.get('scale')} from "
+                f"other test splits; remove the folder to make a new one"
+            )
+        return plan, bool(old.get("built"))
+    if (folder / MANIFEST_NAME).exists():
+        raise UsageError(f"{folder} exists but is no bench set of {parent.root}; move it away")
+    return plan, False
+
+
 def prepare_bench(
     parent: Dataset, scale: int, progress: Progress | None = None, seed: int | None = None
 ) -> Dataset:
@@ -116,21 +141,11 @@ def prepare_bench(
     from avgcli.pipeline.build_dataset import BuildDatasetConfig, run_build_dataset
     from avgcli.pipeline.record import RecordConfig, run_record
 
-    plan = bench_plan(parent, scale, seed)
+    plan, built = check_bench(parent, scale, seed)
     folder = bench_folder(parent, seed)
     stamp = folder / STAMP
-    if stamp.is_file():
-        old = json.loads(stamp.read_text())
-        same = {k: old.get(k) for k in plan} == plan
-        if not same:
-            raise UsageError(
-                f"{folder} holds a bench set made with --bench-scale {old.get('scale')} from "
-                f"other test splits; remove the folder to make a new one"
-            )
-        if old.get("built"):
-            return Dataset.open(folder)
-    elif (folder / MANIFEST_NAME).exists():
-        raise UsageError(f"{folder} exists but is no bench set of {parent.root}; move it away")
+    if built:
+        return Dataset.open(folder)
     if not (folder / MANIFEST_NAME).exists():
         folder.mkdir(parents=True, exist_ok=True)
         save_manifest(folder, _bench_manifest(load_manifest(parent.root), plan))

@@ -56,6 +56,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
     ds = Dataset.open(cfg.dataset)
+    if cfg.bench:  # refuse a bad --bench-scale / --bench-seed before anything is evaluated
+        from avgcli.pipeline.bench import check_bench
+
+        check_bench(ds, cfg.bench_scale, cfg.bench_seed)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     out: dict[str, Any] = {}
     md: list[str] = []
