@@ -206,6 +206,20 @@ def test_compare_names_the_missing_recipe(both: Path, tmp_path: Path) -> None:
     assert r.exit_code == 2 and "--paper-model 'nope'" in r.output
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["eval-offline", "--paper-model", "x"], "goes with --compare"),
+        (["eval-offline", "--bench-seed", "3"], "go with --bench"),
+        (["eval-offline", "--bench", "--bench-scale", "0"], "at least 1"),
+        (["run-task", "-k", "1", "--paper-model", "x"], "goes with --compare"),
+    ],
+)
+def test_flags_that_need_another_are_refused(paper_ds: Any, args: list[str], needle: str) -> None:
+    r = runner.invoke(app, [*args, "-d", str(paper_ds.root)])
+    assert r.exit_code == 2 and needle in r.output, r.output
+
+
 def test_replay_draws_by_bottle_and_action_not_by_call_order(paper_ds: Any) -> None:
     """Two policies that listen in another order hear the same clip of a bottle and action."""
     from avgcli.drivers.base import ActionSpec, Target

@@ -55,6 +55,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--audio-only and --grounding-only exclude each other; pick one")
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
+    if cfg.paper_model is not None and not cfg.compare:
+        raise UsageError("--paper-model names the paper system's model; it goes with --compare")
+    if not cfg.bench and (cfg.bench_seed is not None or cfg.bench_scale != 10):
+        raise UsageError("--bench-scale and --bench-seed go with --bench")
     ds = Dataset.open(cfg.dataset)
     if cfg.bench:  # refuse a bad --bench-scale / --bench-seed before anything is evaluated
         from avgcli.pipeline.bench import check_bench

@@ -188,6 +188,8 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
         raise UsageError('give an instruction ("Find the bottle with ...") or --episodes K')
     if cfg.episodes is not None and cfg.episodes < 1:
         raise UsageError(f"--episodes {cfg.episodes} must be at least 1")
+    if cfg.paper_model is not None and not cfg.compare:
+        raise UsageError("--paper-model names the paper system's model; it goes with --compare")
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
