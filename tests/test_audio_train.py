@@ -43,8 +43,10 @@ def _weights(folder: str) -> dict[str, torch.Tensor]:
 
 def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
     out = _train(tiny.root, "--recipe", "paper", "--epochs", "12", "--seed", "1")
-    assert set(out) == {"model_dir", "val_accuracy", "train_seconds"}
+    assert set(out) == {"model_dir", "val_accuracy", "val_accuracy_ci", "train_seconds"}
     assert 0.0 <= out["val_accuracy"] <= 1.0 and out["val_accuracy"] >= 2 / 3  # chance is 1/3
+    low, high = out["val_accuracy_ci"]
+    assert 0.0 <= low <= out["val_accuracy"] <= high <= 1.0
     m = Dataset.open(tiny.root).manifest
     assert m.active_models["audio"] == "audio-paper-1" and m.audio.decision == "vote"
     folder = Path(out["model_dir"])
@@ -125,6 +127,8 @@ def test_folds_and_windows(tiny: Dataset) -> None:
         "cv",
     )
     assert 0.0 <= out["cv_accuracy"] <= 1.0
+    low, high = out["cv_accuracy_ci"]
+    assert low <= out["cv_accuracy"] <= high
     metrics = json.loads((Path(out["model_dir"]) / "metrics.json").read_text())
     assert metrics["folds"] == 3 and len(metrics["cv_folds"]) == 3
 
@@ -148,9 +152,13 @@ def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
     assert out["report_dir"] == str(tmp_path / "rep")
     rows = out["table1"]["rows"]
     assert set(rows) == {"beads", "nails", "rice"}
-    assert set(rows["beads"]) == {"all", "roll", "shake"}
+    assert set(rows["beads"]) == {"all", "roll", "shake", "all_ci", "roll_ci", "shake_ci"}
     avg = out["table1"]["average"]
     assert np.isclose(avg["all"], np.mean([r["all"] for r in rows.values()]))
+    for row in [*rows.values(), avg]:  # a 95 % interval beside every accuracy, around it
+        for k in ("all", "roll", "shake"):
+            low, high = row[f"{k}_ci"]
+            assert 0.0 <= low <= row[k] <= high <= 1.0
     for name in ("report.md", "report.json", "audio_confusion.png", "audio_per_action.png"):
         assert (tmp_path / "rep" / name).is_file()
     assert "Table I" in (tmp_path / "rep" / "report.md").read_text()

@@ -44,8 +44,21 @@ def command(
     ] = None,
     compare: Annotated[
         bool,
-        typer.Option("--compare", help="With --audio-only: paper recipe vs best, side by side."),
+        typer.Option(
+            "--compare",
+            help="The paper's system vs ours side by side: Table I of the paper-recipe and "
+            "best models; without --audio-only also Table III of both systems on the same "
+            "instructions and clips.",
+        ),
     ] = False,
+    paper_model: Annotated[
+        str | None,
+        typer.Option(
+            "--paper-model",
+            help="--compare: the paper system's audio model (default: the newest paper-recipe "
+            "model; --model sets ours, default: the newest best-recipe model).",
+        ),
+    ] = None,
     split: Annotated[str, typer.Option("--split", help="Split to evaluate.")] = "test",
     method: Annotated[
         str | None,
@@ -62,6 +75,25 @@ def command(
     rrd: RrdOpt = None,
     view: ViewOpt = False,
     view_web: ViewWebOpt = False,
+    bench: Annotated[
+        bool,
+        typer.Option(
+            "--bench",
+            help="Also evaluate on the bench set: --bench-scale times the test split, recorded "
+            "from fresh seeds into DATASET/bench/ on the first run (docs/task.md).",
+        ),
+    ] = False,
+    bench_scale: Annotated[
+        int, typer.Option("--bench-scale", help="--bench: times the test split.")
+    ] = 10,
+    bench_seed: Annotated[
+        int | None,
+        typer.Option(
+            "--bench-seed",
+            help="--bench: another bench set from this seed, in DATASET/bench-seedN/ "
+            "(default: one derived from the data set's seed, in DATASET/bench/).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -71,8 +103,11 @@ def command(
     type, via the replay driver), one report.
     --audio-only: Table I (rows: contents and Average; columns: all actions, Pitch, Yaw, Roll,
     Shake), with a confusion matrix and a per-action chart. --grounding-only: the grounding
-    metrics with example images. --scene N: Table III for scene type N only. --rrd FILE.rrd:
-    the grounding test scenes with predicted and true boxes, right and wrong side by side.
+    metrics with example images. --scene N: Table III for scene type N only. --compare: the
+    paper's system (paper-recipe model, four actions, majority vote) and ours (best model,
+    active listening) side by side. Every figure has its 95 % interval (docs/task.md).
+    --rrd FILE.rrd: the grounding test scenes with predicted and true boxes, right and wrong
+    side by side.
     """
     with handle_errors():
         pin_threads()
@@ -92,6 +127,10 @@ def command(
             split=split,
             method=method,
             limit=limit,
+            paper_model=paper_model,
+            bench=bench,
+            bench_scale=bench_scale,
+            bench_seed=bench_seed,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):
             fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)

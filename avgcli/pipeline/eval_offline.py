@@ -5,7 +5,12 @@
   candidate head's COCO mAP@[.5:.95] and mAP@0.5 (pycocotools' COCOeval)
   (:func:`avgcli.grounding.evaluate.evaluate_grounding`);
 * no flag: Table I, the grounding metrics and Table III (:mod:`avgcli.pipeline.eval_system`),
-  all into one report folder; ``--scene N`` restricts Table III to scene type N.
+  all into one report folder; ``--scene N`` restricts Table III to scene type N;
+* ``--compare``: Table I of the paper recipe's model and the best one side by side, and
+  Table III of the paper's system and ours on the same instructions and clips
+  (:mod:`avgcli.pipeline.systems`; ``"table3_compare"`` in the JSON).
+
+Every fraction comes with its 95 % interval ``x_ci`` (:mod:`avgcli.stats`).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.report import Report
+from avgcli.stats import fmt
 
 Progress = Callable[[int, int, str], None]
 
@@ -37,6 +43,10 @@ class EvalOfflineConfig:
     method: str | None = None
     limit: int | None = None
     observer: Any = None  # sees each grounding test instruction (avgcli.view.scenes)
+    paper_model: str | None = None  # --compare: the paper system's audio model
+    bench: bool = False  # also evaluate on the bench set (avgcli.pipeline.bench)
+    bench_scale: int = 10  # the bench set is this many times the test split
+    bench_seed: int | None = None  # another bench set from this seed (DATASET/bench-seedN)
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -51,7 +61,15 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--rrd logs the grounding test scenes; it does not go with --audio-only")
     if cfg.observer is not None and cfg.scene is not None:
         raise UsageError("--rrd logs the grounding test scenes of all types; drop --scene")
+    if cfg.paper_model is not None and not cfg.compare:
+        raise UsageError("--paper-model names the paper system's model; it goes with --compare")
+    if not cfg.bench and (cfg.bench_seed is not None or cfg.bench_scale != 10):
+        raise UsageError("--bench-scale and --bench-seed go with --bench")
     ds = Dataset.open(cfg.dataset)
+    if cfg.bench:  # refuse a bad --bench-scale / --bench-seed before anything is evaluated
+        from avgcli.pipeline.bench import check_bench
+
+        check_bench(ds, cfg.bench_scale, cfg.bench_seed)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     out: dict[str, Any] = {}
     md: list[str] = []
@@ -67,6 +85,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 compare=cfg.compare,
                 split=cfg.split,
                 method=cfg.method,
+                paper_model=cfg.paper_model,
             ),
             progress=progress,
         )
@@ -82,7 +101,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
-    if want_table3:
+    if want_table3 and cfg.compare:
+        out["table3_compare"] = _table3_compare(cfg, ds, report_dir, md, progress, scored)
+    elif want_table3:
         from avgcli.pipeline.eval_audio import resolve_model
         from avgcli.pipeline.eval_system import Table3Config, run_table3, table3_markdown
 
@@ -109,24 +130,122 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         rep.write()
         out["table3"] = rows
         md.append("Table III: the audio-visual system (offline, test split)\n\n" + table)
+    if cfg.bench:
+        out["bench"] = _bench(cfg, ds, report_dir, md, progress)
     out["report_dir"] = str(report_dir)
     out["markdown"] = "\n\n".join(md)
     _check_keys(out)
     return out
 
 
+def _bench(
+    cfg: EvalOfflineConfig,
+    ds: Dataset,
+    report_dir: Path,
+    md: list[str],
+    progress: Progress | None,
+) -> dict[str, Any]:
+    """The same parts on the bench set, with the models resolved on ``ds``."""
+    from avgcli.pipeline.bench import run_bench
+    from avgcli.pipeline.eval_audio import EvalAudioConfig, audio_models
+
+    want_table1 = not cfg.grounding_only and cfg.scene is None
+    want_table3 = not cfg.audio_only and not cfg.grounding_only
+    audio = (
+        audio_models(
+            ds,
+            EvalAudioConfig(
+                dataset=cfg.dataset, model=cfg.model, compare=cfg.compare,
+                paper_model=cfg.paper_model,
+            ),
+        )
+        if want_table1
+        else {}
+    )
+    rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+    result, text = run_bench(
+        ds,
+        cfg.bench_scale,
+        {"table1": want_table1, "grounding": cfg.grounding_only, "table3": want_table3},
+        {
+            "audio": {label: folder for label, (_, folder) in audio.items()},
+            "compare": cfg.compare,
+            "method": cfg.method,
+            "model": cfg.model,
+            "paper_model": cfg.paper_model,
+            "grounding": cfg.grounding_model,
+            "scene": cfg.scene,
+            "limit": cfg.limit,
+        },
+        rep,
+        progress,
+        cfg.bench_seed,
+    )
+    rep.write()
+    md.append(text)
+    return result
+
+
+def _table3_compare(
+    cfg: EvalOfflineConfig,
+    ds: Dataset,
+    report_dir: Path,
+    md: list[str],
+    progress: Progress | None,
+    scored: dict[tuple[str, str], Any],
+) -> dict[str, Any]:
+    """Table III for the paper's system and ours, one report section and one table."""
+    from avgcli.pipeline.eval_system import (
+        Table3Config,
+        run_table3_compare,
+        table3_compare_markdown,
+    )
+
+    result = run_table3_compare(
+        Table3Config(
+            dataset=cfg.dataset,
+            scene=cfg.scene,
+            audio_model=cfg.model,  # type: ignore[arg-type]
+            grounding_model=cfg.grounding_model,
+            limit=cfg.limit,
+            paper_model=cfg.paper_model,
+            scored=scored or None,
+        ),
+        progress=progress,
+    )
+    table = table3_compare_markdown(result)
+    title = "Table III: the paper's system and ours (offline, test split, same instructions)"
+    rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+    rep.add_section(
+        title,
+        table + "\n\nTRA: grounding right; ARA: audio decisions right; OTSR: whole task "
+        "right (docs/task.md). The paper's system: the paper recipe's model, all four actions, "
+        "majority vote; ours: the best recipe's model, active listening (posterior fusion).",
+    )
+    rep.set("table3_compare", result)
+    rep.write()
+    md.append(title + "\n\n" + table)
+    return result
+
+
 def _grounding_markdown(g: dict[str, Any]) -> str:
-    rows = [f"| scene {k} | {v:.1%} | {g['n'].get(k, 0)} |" for k, v in g["tra"].items()]
+    cis = g.get("tra_ci", {})
+    rows = [
+        f"| scene {k} | {fmt(v, cis.get(k))} | {g['n'].get(k, 0)} |" for k, v in g["tra"].items()
+    ]
+    held = fmt(g["tra_heldout_phrasings"], g.get("tra_heldout_phrasings_ci"))
     return "\n".join(
         [
             "Grounding (test split): target recognition accuracy",
             "",
-            "| scene type | TRA | n |",
+            "| scene type | TRA [95 % CI] | n |",
             "|---|---|---|",
             *rows,
             f"| held-out phrasings | {g['tra_heldout_phrasings']:.1%} | {g.get('n_heldout', '')} |",
             f"| candidate head mAP@0.5 (COCOeval) | {_pct(g.get('map50'))} | |",
             f"| candidate head mAP@[.5:.95] (COCOeval) | {_pct(g.get('map'))} | |",
+            f"| held-out phrasings | {held} | {g.get('n_heldout', '')} |",
+            f"| candidate head mAP@0.5 | {fmt(g['map50'])} | |",
         ]
     )
 
@@ -136,5 +255,5 @@ def _pct(v: float | None) -> str:
 
 
 def _check_keys(out: dict[str, Any]) -> None:
-    if not any(k in out for k in ("table1", "compare", "grounding", "table3")):
+    if not any(k in out for k in ("table1", "compare", "grounding", "table3", "table3_compare")):
         raise UsageError("nothing to evaluate; see `avg eval-offline --help`")
