@@ -2,6 +2,9 @@
 
 Every file avg writes goes through :func:`atomic_write_bytes` (temp file in the same folder,
 ``fsync``, ``os.replace``), so an interrupted command never leaves half a file behind.
+Temp files are created with mode ``0o666`` and the user's umask, so the finished file has
+the permissions an ordinary ``open(path, "w")`` gives (``0o644`` under umask 022), not the
+``0o600`` of :func:`tempfile.mkstemp`: a lab's second user or a web server can read them.
 """
 
 from __future__ import annotations
@@ -9,8 +12,9 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
-import tempfile
+import secrets
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,7 +33,7 @@ def file_lock(path: Path) -> Iterator[None]:
         yield
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -38,10 +42,26 @@ def file_lock(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
+def _temp_beside(path: Path, suffix: str) -> tuple[int, str]:
+    """Create a new empty file ``.<name>.<random><suffix>`` beside ``path``; (fd, its path).
+
+    Like :func:`tempfile.mkstemp` (``O_EXCL``, a fresh random name), but with mode ``0o666``
+    so the umask decides the permissions, as for any file ``open()`` creates.
+    """
+    flags = os.O_CREAT | os.O_EXCL | os.O_RDWR | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}{suffix}"
+        try:
+            return os.open(tmp, flags, 0o666), str(tmp)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temp file name beside {path}")  # pragma: no cover
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that readers see the old file or the new one, never half."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _temp_beside(path, ".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -52,6 +72,23 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def finite(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float replaced by None, recursively (dicts, lists,
+    tuples; numpy scalars and arrays become plain Python values), so that
+    ``json.dumps(..., allow_nan=False)`` gives strict JSON (``null`` for an undefined figure,
+    never ``NaN``, which ``jq`` and other strict parsers reject)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite(v) for v in obj]
+    tolist = getattr(obj, "tolist", None)  # numpy scalars and arrays, torch tensors
+    if callable(tolist) and type(obj).__module__.split(".")[0] in ("numpy", "torch"):
+        return finite(tolist())
+    return obj
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -69,7 +106,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     For writers that want a file name (pyarrow, soundfile, torch) rather than bytes.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    fd, tmp = _temp_beside(path, path.suffix)
     os.close(fd)
     tmp_path = Path(tmp)
     try:

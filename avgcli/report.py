@@ -27,7 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from avgcli.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text, file_lock
+from avgcli.fsio import (
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    file_lock,
+    finite,
+)
 
 _STATE = ".report-sections.json"
 
@@ -117,7 +123,7 @@ class Report:
             for s in self.sections:
                 md += [f"## {s['title']}", "", s["markdown"].rstrip(), ""]
             atomic_write_text(self.folder / "report.md", "\n".join(md))
-            atomic_write_json(self.folder / "report.json", self.values)
+            atomic_write_json(self.folder / "report.json", finite(self.values))  # null, not NaN
             atomic_write_json(self.folder / _STATE, self.sections)
         return self.folder / "report.md"
 

@@ -29,6 +29,7 @@ from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
 from avgcli.audio.model import ModelConfig, build_model, pad_batch
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
+from avgcli.weights import load_weights_into
 
 WEIGHTS = "weights.pt"
 CONFIG = "config.json"
@@ -149,8 +150,7 @@ class AudioClassifier:
             cfg = json.loads((folder / CONFIG).read_text())
             norm = Normaliser.from_json(json.loads((folder / NORMALISATION).read_text()))
             model = build_model(ModelConfig.from_json(cfg["model"]))
-            state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
-            model.load_state_dict(state)
+            load_weights_into(model, folder / WEIGHTS)  # a bad file: one-line refusal
             spec = FeatureSpec.from_json(cfg["features"])
         except (OSError, ValueError, KeyError, TypeError, RuntimeError) as e:
             raise UsageError(

@@ -8,13 +8,16 @@ stores them the way ``avg record`` does (``raw/audio/<object>/<action>/<take>.fl
 JSON sidecar), indexed in the manifest. When the data set folder has no manifest, one is
 created with the labels as contents (and ``--action`` or the pattern's actions).
 
-Every file is read and checked before anything is written: a corrupt or empty file, or a
+Every file is read and checked before anything is written: a corrupt, empty or truncated
+file (a WAV whose header promises more samples than it holds: a recorder that crashed, a copy
+cut short), one shorter than the front end's analysis window (``audio.mfcc.window_s``), or a
 pattern that matches nothing, stops the import with one line and writes nothing.
 """
 
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -27,7 +30,14 @@ from avgcli import __version__
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_write_bytes, atomic_write_json
 from avgcli.manifest.io import MANIFEST_NAME, Dataset, save_manifest
-from avgcli.manifest.schema import Action, Content, DriverSettings, Manifest, Provenance
+from avgcli.manifest.schema import (
+    Action,
+    Content,
+    DriverSettings,
+    Manifest,
+    MfccSettings,
+    Provenance,
+)
 
 AUDIO_SUFFIXES = {".wav", ".flac", ".ogg", ".aiff", ".aif"}
 FIELDS = {"object": r"(?P<object>.+?)", "take": r"(?P<take>\d+)", "action": r"(?P<action>[^/]+?)"}
@@ -82,20 +92,67 @@ def resample(y: np.ndarray, orig_sr: int, target_sr: int) -> np.ndarray:
     return resample_poly(y, frac.numerator, frac.denominator).astype(np.float32)
 
 
-def read_any(path: Path, target_sr: int) -> tuple[np.ndarray, dict]:
+def wav_data_sizes(path: Path) -> tuple[int, int] | None:
+    """``(promised, present)`` bytes of a RIFF/WAVE file's ``data`` chunk, from its header
+    and from the file's length; None for any other file or a header that promises nothing
+    (0 or 0xFFFFFFFF: a streaming writer's placeholder). libsndfile silently reads a
+    truncated WAV as whatever is left, so this is how a cut-short copy is found."""
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] not in (b"RIFF", b"RIFX") or head[8:12] != b"WAVE":
+            return None
+        endian = "<" if head[:4] == b"RIFF" else ">"
+        size = path.stat().st_size
+        pos = 12
+        while pos + 8 <= size:
+            f.seek(pos)
+            cid, n = struct.unpack(endian + "4sI", f.read(8))
+            if cid == b"data":
+                if n in (0, 0xFFFFFFFF):
+                    return None
+                return n, size - (pos + 8)
+            pos += 8 + n + (n & 1)  # chunks are padded to an even length
+    return None
+
+
+def read_any(
+    path: Path, target_sr: int, mfcc: MfccSettings | None = None
+) -> tuple[np.ndarray, dict]:
     """Read one audio file as mono float32 at ``target_sr``; info about the source.
 
+    ``mfcc``: the front end's settings; a recording shorter than one analysis window
+    (``mfcc.window_s`` seconds) is refused (default: the manifest schema's defaults).
+
     Raises:
-        UsageError: unreadable, empty, or not finite.
+        UsageError: unreadable, empty, truncated, shorter than one analysis window, or not
+            finite.
     """
     try:
         info = sf.info(str(path))
         y, sr = sf.read(str(path), dtype="float32", always_2d=True)
-    except (sf.LibsndfileError, RuntimeError, ValueError) as e:
+        sizes = wav_data_sizes(path)
+    except (sf.LibsndfileError, RuntimeError, ValueError, OSError, struct.error) as e:
         reason = str(e).split(">: ")[-1].split(f"{path}: ")[-1].removeprefix("Error : ")
         raise UsageError(f"{path} is not a readable audio file ({reason})") from None
+    if sizes is not None and sizes[0] > sizes[1]:
+        frame_bytes = info.channels * _PCM_BYTES.get(info.subtype, 0)
+        what = (
+            f"{sizes[0] // frame_bytes / sr:.3f} s of samples but holds {y.shape[0] / sr:.3f} s"
+            if frame_bytes
+            else f"{sizes[0]} bytes of samples but holds {sizes[1]}"
+        )
+        raise UsageError(
+            f"{path} is truncated: its header promises {what} (a recorder that stopped or a "
+            "copy cut short); copy or export it again, or leave it out"
+        )
     if y.shape[0] == 0:
         raise UsageError(f"{path} holds no samples (an empty audio file)")
+    window_s = (mfcc or MfccSettings()).window_s
+    if y.shape[0] < round(window_s * sr):
+        raise UsageError(
+            f"{path} is {1000 * y.shape[0] / sr:.1f} ms long, shorter than one analysis window "
+            f"({1000 * window_s:.0f} ms, audio.mfcc.window_s): leave it out or record it again"
+        )
     if not np.isfinite(y).all():
         raise UsageError(f"{path} holds NaN or infinite samples")
     mono = y.mean(axis=1)
@@ -107,6 +164,20 @@ def read_any(path: Path, target_sr: int) -> tuple[np.ndarray, dict]:
         "source_subtype": info.subtype,
         "source_peak": round(peak, 6),
     }
+
+
+#: Bytes per sample of the uncompressed WAV subtypes (for the samples a header promises).
+_PCM_BYTES = {
+    "PCM_U8": 1,
+    "PCM_S8": 1,
+    "PCM_16": 2,
+    "PCM_24": 3,
+    "PCM_32": 4,
+    "FLOAT": 4,
+    "DOUBLE": 8,
+    "ULAW": 1,
+    "ALAW": 1,
+}
 
 
 @dataclass
@@ -182,7 +253,9 @@ def import_audio(
         action = canonical_name(action)
     labelled = _label_files(src, pattern, action)
     created = not (folder / MANIFEST_NAME).is_file()
-    target_sr = Dataset.open(folder).manifest.audio.sample_rate if not created else 16000
+    audio = Dataset.open(folder).manifest.audio if not created else None
+    target_sr = audio.sample_rate if audio is not None else 16000
+    mfcc = audio.mfcc if audio is not None else None
     items: list[_Item] = []
     auto_take: dict[tuple[str, str], int] = {}
     for i, (p, rel, obj, act, take) in enumerate(labelled):
@@ -194,7 +267,7 @@ def import_audio(
             auto_take[(o, a)] = t + 1
         else:
             t = int(take)
-        y, info = read_any(p, target_sr)
+        y, info = read_any(p, target_sr, mfcc)
         items.append(_Item(p, rel, o, a, t, y, info))
     keys = [(it.object, it.action, it.take) for it in items]
     if len(set(keys)) != len(keys):

@@ -22,6 +22,7 @@ from rich.progress import (
 )
 
 from avgcli.errors import AvgError
+from avgcli.fsio import finite
 
 console = Console(stderr=True, highlight=False)
 out = Console(highlight=False, soft_wrap=True)
@@ -87,7 +88,9 @@ def handle_errors() -> Iterator[None]:
 
 
 def print_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")
+    """Print ``obj`` as one strict JSON object: an undefined figure (NaN, inf) is ``null``."""
+    text = json.dumps(finite(obj), indent=2, default=str, allow_nan=False)
+    sys.stdout.write(text + "\n")
     sys.stdout.flush()
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -28,10 +29,15 @@ PAPER_ONLINE = (
 )
 
 
+def _pct(x: float) -> str:
+    """A share as a percentage; ``n/a`` where it is undefined (no judged episode)."""
+    return f"{x:.1%}" if math.isfinite(x) else "n/a"
+
+
 def _table(result: RunTaskResult) -> Table:
     table = Table("policy", "episodes", "OTSR", "sound actions / task", title="run-task")
     for r in result.reports:
-        table.add_row(r.policy, str(len(r.episodes)), f"{r.otsr:.1%}", f"{r.actions_per_task:.2f}")
+        table.add_row(r.policy, str(len(r.episodes)), _pct(r.otsr), f"{r.actions_per_task:.2f}")
     return table
 
 
@@ -42,7 +48,7 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
     rep = Report(folder)
     title = f"Online: scene {scene}" if scene is not None else "Online"
     rows = [
-        [r.policy, len(r.episodes), f"{r.otsr:.1%}", f"{r.actions_per_task:.2f}"]
+        [r.policy, len(r.episodes), _pct(r.otsr), f"{r.actions_per_task:.2f}"]
         for r in result.reports
     ]
     md = markdown_table(["policy", "episodes", "OTSR", "sound actions / task"], rows)

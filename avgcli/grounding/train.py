@@ -45,6 +45,7 @@ from avgcli.grounding.data import (
 from avgcli.grounding.model import FULL, SMALL, GroundingConfig, GroundingNet
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
+from avgcli.weights import check_state_dict, load_torch_file, load_weights_into
 
 Progress = Callable[[int, int, str], None]
 WEIGHTS, CONFIG, VOCAB, CHECKPOINT, TRAIN_INFO = (
@@ -218,7 +219,7 @@ def load_model(folder: Path) -> tuple[GroundingNet, Vocab]:
             )
     cfg = GroundingConfig.from_json(json.loads((folder / CONFIG).read_text()))
     net = GroundingNet(cfg)
-    net.load_state_dict(torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True))
+    load_weights_into(net, folder / WEIGHTS)  # one-line refusal of a damaged or foreign file
     net.eval()
     return net, Vocab.from_json(json.loads((folder / VOCAB).read_text()))
 
@@ -281,7 +282,7 @@ def train_grounding(
     if resume:
         if not ckpt_path.is_file():
             raise UsageError(f"--resume: no checkpoint at {ckpt_path}; train without --resume")
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        state = load_torch_file(ckpt_path)
         cfg = GroundingConfig.from_json(json.loads(state["config"]))
         vocab = Vocab.from_json(json.loads(state["vocab"]))
     else:
@@ -291,7 +292,7 @@ def train_grounding(
     opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     start_epoch, step, history, seconds = 0, 0, [], 0.0
     if state is not None:
-        net.load_state_dict(state["model"])
+        net.load_state_dict(check_state_dict(net, state["model"], ckpt_path))
         opt.load_state_dict(state["optim"])
         start_epoch, step = int(state["epoch"]), int(state["step"])
         history = json.loads(state["history"])

@@ -33,12 +33,12 @@ def run_init(
     if target.exists() and not force:
         raise UsageError(f"{target} exists; pass --force to replace it")
     m = load_manifest(source)
-    m = m.model_copy(deep=True)
+    # Settings only: what a run wrote (recordings, tables, models and which of them are
+    # active) stays behind, all at once: clearing `models` alone would leave `active_models`
+    # naming models that are gone, which the manifest's validation refuses.
+    written = {"recordings": [], "tables": {}, "models": {}, "active_models": {}}
+    m = m.model_copy(deep=True, update=written)
     m.name = name or folder.resolve().name
-    m.recordings = []
-    m.tables = {}
-    m.models = {}
-    m.active_models = {}
     if image_width is not None:
         m.camera = scaled_camera(m.camera, image_width)
     m.provenance = Provenance(

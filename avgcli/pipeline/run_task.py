@@ -156,7 +156,8 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
-    parsed = parse_instruction(cfg.instruction, m) if cfg.instruction else None
+    # `is not None`: an empty instruction is parsed, and refused, like a blank one.
+    parsed = parse_instruction(cfg.instruction, m) if cfg.instruction is not None else None
     g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
     a_dir = (
         model_dir(ds, "audio", cfg.audio_model, "--audio-model")

@@ -57,6 +57,7 @@ from avgcli.fsio import atomic_path
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import ModelEntry
 from avgcli.seeding import stable_seed
+from avgcli.weights import load_torch_file
 
 Progress = Callable[[int, int, str], None]
 CHECKPOINT = "checkpoint.pt"
@@ -269,7 +270,7 @@ def fit(
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     history: list[dict[str, float]] = []
     if resume and checkpoint is not None and checkpoint.is_file():
-        ck = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        ck = load_torch_file(checkpoint)
         # A constant rate may continue for more epochs; a one-cycle schedule is planned for
         # its epochs, so those must match too.
         old = ck.get("recipe", {})

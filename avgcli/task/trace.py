@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 import soundfile as sf
 
-from avgcli.fsio import atomic_write_bytes, atomic_write_json
+from avgcli.fsio import atomic_write_bytes, atomic_write_json, finite
 
 
 class Trace:
@@ -56,7 +56,7 @@ class Trace:
         if rgb is not None:
             fields["frame"] = self._frame(rgb, depth)
         line = {"t": round(time.time(), 3), "episode": self.episode, "step": kind, **fields}
-        self._f.write(json.dumps(line, default=_json_default) + "\n")
+        self._f.write(json.dumps(finite(line), default=_json_default, allow_nan=False) + "\n")
         self._f.flush()
 
     def clip(self, action: str, samples: np.ndarray, sample_rate: int, meta: dict[str, Any]) -> str:
