@@ -1,6 +1,6 @@
 """Speed of the audio step, measured side by side in one run (issue 3, section 6).
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/audio.py [--dataset D] [--threads 2]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/audio.py [--dataset D] [--threads 2] [--tiny]
 
 1. MFCC: batched torch (:class:`TorchMfcc`) vs a librosa loop over 256 2-s clips, clips per
    second (median of 5 alternating rounds) and the ratio (target >= 5x).
@@ -11,7 +11,9 @@
 3. Latency of one bottle decision from four 2-s clips on one thread: features, network and
    the vote (target <= 10 ms).
 
-Prints a Markdown table.
+Prints a Markdown table. ``--tiny``: 8 clips, one round, a 48-clip synthetic set of 0.5-s
+clips and one epoch: checks that the script runs (the test suite does this), the numbers
+mean nothing.
 """
 
 from __future__ import annotations
@@ -66,7 +68,9 @@ def bench_mfcc(n_clips: int = 256, rounds: int = 5) -> tuple[float, float]:
     return float(np.median(lib)), float(np.median(fast))
 
 
-def synthetic_dataset(folder: Path) -> Path:
+def synthetic_dataset(
+    folder: Path, contents: int = 12, takes: int = 20, seconds: float = 2.0
+) -> Path:
     """960 clips (12 contents x 20 takes x 4 actions, 2 s) imported into ``folder``."""
     import soundfile as sf
 
@@ -74,12 +78,12 @@ def synthetic_dataset(folder: Path) -> Path:
 
     rng = np.random.default_rng(1)
     src = folder / "wav"
-    for c in range(12):
-        for take in range(20):
+    for c in range(contents):
+        for take in range(takes):
             for a in ("yaw", "roll", "pitch", "shake"):
                 p = src / f"c{c:02d}" / f"{a}_{take}.wav"
                 p.parent.mkdir(parents=True, exist_ok=True)
-                sf.write(p, synthetic_clip(rng, 400.0 * (c + 1)), SR, "PCM_16")
+                sf.write(p, synthetic_clip(rng, 400.0 * (c + 1), seconds), SR, "PCM_16")
     ds = folder / "ds"
     run_build_dataset(
         BuildDatasetConfig(ds, import_audio=src, pattern="{object}/{action}_{take}.wav"),
@@ -88,7 +92,7 @@ def synthetic_dataset(folder: Path) -> Path:
     return ds
 
 
-def bench_train(ds: Path, threads: int) -> tuple[float, int, float]:
+def bench_train(ds: Path, threads: int, epochs: int | None = None) -> tuple[float, int, float]:
     import torch
 
     from avgcli.manifest.io import Dataset
@@ -98,7 +102,9 @@ def bench_train(ds: Path, threads: int) -> tuple[float, int, float]:
     rows = Dataset.open(ds).manifest.tables["audio"].rows
     t0 = time.perf_counter()
     out = run_train_audio(
-        TrainAudioConfig(dataset=ds, recipe="paper", out="bench-paper", activate=False)
+        TrainAudioConfig(
+            dataset=ds, recipe="paper", epochs=epochs, out="bench-paper", activate=False
+        )
     )
     torch.set_num_threads(1)
     return time.perf_counter() - t0, rows, out["val_accuracy"]
@@ -130,11 +136,12 @@ def main() -> None:
         "--dataset", type=Path, help="data set with an audio table (default: synthetic)"
     )
     ap.add_argument("--threads", type=int, default=1, help="torch threads for training")
+    ap.add_argument("--tiny", action="store_true", help="tiny sizes: does it run at all")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(1)
-    lib, fast = bench_mfcc()
+    lib, fast = bench_mfcc(8, 1) if args.tiny else bench_mfcc()
     with tempfile.TemporaryDirectory() as tmp:
         if args.dataset:  # a copy: the benchmark's model stays out of the real manifest
             import shutil
@@ -142,11 +149,13 @@ def main() -> None:
             ds = Path(tmp) / "copy"
             shutil.copytree(args.dataset / "tables", ds / "tables")
             shutil.copy(args.dataset / "manifest.json", ds / "manifest.json")
+        elif args.tiny:
+            ds = synthetic_dataset(Path(tmp), contents=3, takes=4, seconds=0.5)
         else:
             ds = synthetic_dataset(Path(tmp))
-        secs, rows, acc = bench_train(ds, args.threads)
-        lat = bench_decision(ds)
-        source = str(args.dataset) if args.dataset else "synthetic 960-clip set"
+        secs, rows, acc = bench_train(ds, args.threads, 1 if args.tiny else None)
+        lat = bench_decision(ds, 2 if args.tiny else 50)
+        source = str(args.dataset) if args.dataset else f"synthetic {rows}-clip set"
     print("| measurement | value | target |\n|---|---|---|")
     print(f"| librosa MFCC loop, 2-s clips | {lib:.0f} clips/s | |")
     print(f"| torch batched MFCC, 2-s clips | {fast:.0f} clips/s | |")

@@ -11,7 +11,8 @@ recipe's decision over the four clips) and clip accuracy. Only the feature cache
 
 Single networks move by several points between seeds on 48-bottle splits, so compare the
 means over seeds (and the clip accuracy, which has four times the samples). Prints a
-Markdown table; ``--json`` writes the rows too.
+Markdown table; ``--json`` writes the rows too. ``--tiny``: one epoch per network, to check
+that the script runs (the test suite does this on a tiny data set); the numbers mean nothing.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    ap.add_argument("--tiny", action="store_true", help="one epoch per network")
     args = ap.parse_args()
     import torch
 
@@ -103,6 +105,8 @@ def main() -> None:
     rows = []
     for text in args.variant:
         recipe = parse_variant(text)
+        if args.tiny:
+            recipe = dataclasses.replace(recipe, epochs=1)
         for seed in args.seeds:
             row = {"variant": text, "seed": seed, **run_one(args.dataset, recipe, seed)}
             rows.append(row)

@@ -1,6 +1,6 @@
 """Grounding benchmark: training time, images per second, single-image latency, size and FLOPs.
 
-    .venv/bin/python benchmarks/grounding.py [--model-dir D] [--threads 1] [--steps 10]
+    .venv/bin/python benchmarks/grounding.py [--model-dir D] [--threads 1] [--steps 10] [--tiny]
 
 * training throughput: ``--steps`` training steps of the default CPU configuration on random
   tensors (16 images x 4 instructions per step, 256 x 256, 12 candidates per image);
@@ -9,6 +9,9 @@
 * parameters and multiply-accumulates (MACs, counted with forward hooks on every conv, linear
   and GRU layer) of the default and the full configuration for one image and one sentence;
 * with ``--model-dir``, the measured ``train_seconds`` of that model (its ``train.json``).
+
+``--tiny``: one training step of 2 images, one latency run: checks that the script runs
+(the test suite does this), its numbers mean nothing.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ def macs(net: GroundingNet, size: int = 256) -> int:
     return total
 
 
-def train_throughput(steps: int, images: int = 16, exprs: int = 4) -> float:
+def train_throughput(steps: int, images: int = 16, exprs: int = 4, warmup: int = 2) -> float:
     """Training images per second of the default configuration on random tensors."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
     net = GroundingNet(cfg)
@@ -81,20 +84,26 @@ def train_throughput(steps: int, images: int = 16, exprs: int = 4) -> float:
         torch.arange(images).repeat_interleave(exprs),
         torch.rand(images * exprs, n, generator=g) > 0.5,
         torch.randint(0, n, (images * exprs,), generator=g),
+        # landmark: the object a relational expression names (-1: none), a third of them
+        torch.where(
+            torch.rand(images * exprs, generator=g) < 1 / 3,
+            torch.randint(0, n, (images * exprs,), generator=g),
+            -1,
+        ),
     )
     times = []
-    for i in range(steps + 2):
+    for i in range(steps + warmup):
         t0 = time.perf_counter()
         loss, _ = step(*batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if i >= 2:
+        if i >= warmup:
             times.append(time.perf_counter() - t0)
     return images / statistics.median(times)
 
 
-def latency(net: GroundingNet) -> float:
+def latency(net: GroundingNet, repeats: int = 20, warmup: int = 3) -> float:
     """Median seconds of ``Grounder.ground`` on one 256 x 256 image."""
     m = paper_manifest()
     words = sorted({w for t in m.instructions.templates for w in t.text.lower().split()})  # type: ignore[union-attr]
@@ -104,10 +113,10 @@ def latency(net: GroundingNet) -> float:
     depth = np.full((256, 256), 0.9, np.float32)
     text = "Find the bottle with the hawthorn, put it in the left bowl."
     ts = []
-    for i in range(23):
+    for i in range(repeats + warmup):
         t0 = time.perf_counter()
         g.ground(rgb, depth, text)
-        if i >= 3:
+        if i >= warmup:
             ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
 
@@ -118,7 +127,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--tiny", action="store_true", help="a few repeats: does it run at all")
     a = ap.parse_args()
+    reps = {"repeats": 1, "warmup": 0} if a.tiny else {}
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     out: dict[str, object] = {"threads": a.threads}
@@ -128,8 +139,11 @@ def main() -> None:
         out[f"{name}_params"] = count_parameters(net)
         out[f"{name}_backbone_params"] = count_parameters(net.backbone)
         out[f"{name}_gmacs"] = round(macs(net) / 1e9, 3)
-        out[f"{name}_latency_ms"] = round(1000 * latency(net), 1)
-    out["train_images_per_s"] = round(train_throughput(a.steps), 2)
+        out[f"{name}_latency_ms"] = round(1000 * latency(net, **reps), 1)
+    if a.tiny:
+        out["train_images_per_s"] = round(train_throughput(1, images=2, exprs=2, warmup=0), 2)
+    else:
+        out["train_images_per_s"] = round(train_throughput(a.steps), 2)
     if a.model_dir is not None:
         info = json.loads((a.model_dir / "train.json").read_text())
         out["train_seconds"] = info["train_seconds"]
