@@ -30,7 +30,7 @@ import torch
 from typer.testing import CliRunner
 
 from avgcli.cli.main import app
-from avgcli.fsio import atomic_path, atomic_write_bytes, atomic_write_json, finite
+from avgcli.fsio import atomic_path, atomic_write_bytes, atomic_write_json
 from avgcli.manifest.io import load_manifest
 
 runner = CliRunner()
@@ -49,12 +49,17 @@ def strict_json(text: str) -> Any:
     return json.loads(text, parse_constant=_no_constant)
 
 
-def avg_json(*args: str | Path) -> dict[str, Any]:
-    """Run ``avg ARGS --json``: exit 0, and stdout is exactly one strict JSON object."""
+def avg_stdout(*args: str | Path) -> str:
+    """Run ``avg ARGS --json``; it exits 0; its stdout."""
     r = runner.invoke(app, [*map(str, args), "--json"])
     assert r.exit_code == 0, r.output
-    obj = strict_json(r.stdout)
-    assert isinstance(obj, dict), r.stdout
+    return r.stdout
+
+
+def avg_json(*args: str | Path) -> dict[str, Any]:
+    """Run ``avg ARGS --json``: exit 0, and stdout is exactly one strict JSON object."""
+    obj = strict_json(avg_stdout(*args))
+    assert isinstance(obj, dict), obj
     return obj
 
 
@@ -89,37 +94,39 @@ def wrong_modes(folder: Path, mask: int) -> dict[str, str]:
 
 # -- a tiny trained data set, every command run once with --json -----------------------------
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, dict[str, Any]]]:
-    """Every command with ``--json`` on a tiny data set (under umask 022); their outputs."""
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str]]:
+    """Every command with ``--json`` on a tiny data set (under umask 022); their stdout."""
     root = tmp_path_factory.mktemp("hard") / "ds"
     report = root / "reports" / "t"
-    o: dict[str, dict[str, Any]] = {}
+    o: dict[str, str] = {}
     with umask(0o022):
-        o["init"] = avg_json("init", root, "--seed", "3")
-        o["record --all"] = avg_json("record", "-d", root, "--all", "--takes", "4")
-        o["record --object"] = avg_json(
+        o["init"] = avg_stdout("init", root, "--seed", "3")
+        o["record --all"] = avg_stdout("record", "-d", root, "--all", "--takes", "4")
+        o["record --object"] = avg_stdout(
             "record", "-d", root, "--object", "hawthorn", "--action", "shake", "--takes", "5"
         )
         for scene in ("1", "3"):
-            o[f"record --scene {scene}"] = avg_json(
+            o[f"record --scene {scene}"] = avg_stdout(
                 "record", "-d", root, "--scene", scene, "--count", "10"
             )
-        o["build-dataset"] = avg_json("build-dataset", "-d", root)
-        o["train-audio"] = avg_json("train-audio", "-d", root, "--epochs", "1")
-        o["train-grounding"] = avg_json("train-grounding", "-d", root, "--epochs", "1")
-        o["eval-offline"] = avg_json("eval-offline", "-d", root, "--report", report, "--limit", "8")
-        o["run-task --episodes"] = avg_json(
+        o["build-dataset"] = avg_stdout("build-dataset", "-d", root)
+        o["train-audio"] = avg_stdout("train-audio", "-d", root, "--epochs", "1")
+        o["train-grounding"] = avg_stdout("train-grounding", "-d", root, "--epochs", "1")
+        o["eval-offline"] = avg_stdout(
+            "eval-offline", "-d", root, "--report", report, "--limit", "8"
+        )
+        o["run-task --episodes"] = avg_stdout(
             "run-task", "-d", root, "--scene", "1", "--episodes", "1", "--compare"
         )
-        o["run-task unjudged"] = avg_json(
+        o["run-task unjudged"] = avg_stdout(
             "run-task", UNJUDGED, "-d", root, "--scene", "1", "--report", report
         )
-        o["drivers"] = avg_json("drivers")
+        o["drivers"] = avg_stdout("drivers")
     return root, o
 
 
 @pytest.mark.slow
-def test_every_command_prints_strict_json(trained: tuple[Path, dict[str, Any]]) -> None:
+def test_every_command_prints_strict_json(trained: tuple[Path, dict[str, str]]) -> None:
     root, outs = trained
     assert set(outs) >= {
         "init",
@@ -131,8 +138,15 @@ def test_every_command_prints_strict_json(trained: tuple[Path, dict[str, Any]]) 
         "run-task --episodes",
         "drivers",
     }
+    parsed = {}
+    for cmd, stdout in outs.items():
+        try:
+            parsed[cmd] = strict_json(stdout)
+        except ValueError as e:
+            pytest.fail(f"avg {cmd} --json is not strict JSON ({e}):\n{stdout}")
+        assert isinstance(parsed[cmd], dict), stdout
     # The run nobody could judge (two bowls, no operator) has no OTSR: null, not NaN.
-    unjudged = outs["run-task unjudged"]
+    unjudged = parsed["run-task unjudged"]
     assert unjudged["episodes"] == 1 and unjudged["otsr"] is None
     # What the runs wrote for other programs is strict too: the trace and the report.
     for line in (Path(unjudged["trace"]) / "trace.jsonl").read_text().splitlines():
@@ -142,7 +156,7 @@ def test_every_command_prints_strict_json(trained: tuple[Path, dict[str, Any]]) 
 
 
 @pytest.mark.slow
-def test_written_files_get_the_umask_permissions(trained: tuple[Path, dict[str, Any]]) -> None:
+def test_written_files_get_the_umask_permissions(trained: tuple[Path, dict[str, str]]) -> None:
     """Under umask 022 every file in the data set is 0644 and every folder 0755."""
     root, _ = trained
     names = {p.relative_to(root).as_posix() for p in root.rglob("*")}
@@ -163,7 +177,7 @@ def test_written_files_get_the_umask_permissions(trained: tuple[Path, dict[str, 
     assert wrong_modes(root, 0o022) == {}
 
 
-@pytest.mark.parametrize("mask", [0o022, 0o077])
+@pytest.mark.parametrize("mask", [0o022, 0o077], ids=["umask022", "umask077"])
 def test_each_kind_of_file_gets_the_umask_permissions(tmp_path: Path, mask: int) -> None:
     """Manifest, recording, table, model, report and trace writers, under two umasks."""
     from avgcli.report import Report, figure
@@ -195,6 +209,8 @@ def test_each_kind_of_file_gets_the_umask_permissions(tmp_path: Path, mask: int)
 
 
 def test_finite_makes_undefined_figures_null() -> None:
+    from avgcli.fsio import finite
+
     obj = {"a": float("nan"), "b": [1.0, float("inf"), (np.float32("nan"), 2)], "c": "NaN"}
     assert finite(obj) == {"a": None, "b": [1.0, None, [None, 2]], "c": "NaN"}
     assert finite(np.array([1.0, np.nan])) == [1.0, None]
@@ -222,12 +238,12 @@ def _bad_weights(case: str, good: Path, other: Path, dest: Path) -> None:
 @pytest.mark.parametrize("kind", ["audio", "grounding"])
 @pytest.mark.parametrize("case", ["code", "code-torch", "truncated", "other-model"])
 def test_a_bad_weights_file_is_refused_in_one_line(
-    trained: tuple[Path, dict[str, Any]], tmp_path: Path, kind: str, case: str
+    trained: tuple[Path, dict[str, str]], tmp_path: Path, kind: str, case: str
 ) -> None:
     root, outs = trained
     folders = {
-        "audio": Path(outs["train-audio"]["model_dir"]),
-        "grounding": Path(outs["train-grounding"]["model_dir"]),
+        "audio": Path(json.loads(outs["train-audio"])["model_dir"]),
+        "grounding": Path(json.loads(outs["train-grounding"])["model_dir"]),
     }
     model = tmp_path / kind
     shutil.copytree(folders[kind], model)
@@ -268,7 +284,7 @@ def test_every_torch_load_goes_through_the_safe_loader() -> None:
 # -- init --from a data set with models ------------------------------------------------------
 @pytest.mark.slow
 def test_init_from_a_trained_data_set_copies_settings_only(
-    trained: tuple[Path, dict[str, Any]], tmp_path: Path
+    trained: tuple[Path, dict[str, str]], tmp_path: Path
 ) -> None:
     root, _ = trained
     src = load_manifest(root)
@@ -286,7 +302,7 @@ def test_init_from_a_trained_data_set_copies_settings_only(
 # -- run-task "" -------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_empty_instruction_is_the_blank_one_s_usage_error(
-    trained: tuple[Path, dict[str, Any]],
+    trained: tuple[Path, dict[str, str]],
 ) -> None:
     root, _ = trained
     lines = []
@@ -350,3 +366,21 @@ def test_import_refuses_a_clip_shorter_than_one_analysis_window(tmp_path: Path) 
     # One window exactly is enough for the front end.
     sf.write(short, np.full(480, 0.1, np.float32), SR, "PCM_16")
     assert _import(tmp_path / "ds", src).exit_code == 0
+
+
+def test_import_refuses_a_real_recording_cut_short(tmp_path: Path) -> None:
+    """The case found by trying it: one of the lab's 1-4 s recordings copied short to 19 ms."""
+    from tests.test_audio_data import RAMP
+
+    if not RAMP.is_dir():
+        pytest.skip("../shared/data/ramp-granular is not here")
+    src = tmp_path / "ramp"
+    shutil.copytree(RAMP, src)
+    cut = src / "screws_2.wav"
+    info = sf.info(str(cut))
+    data = cut.read_bytes()
+    keep = round(0.019 * info.samplerate) * info.channels * 2  # 16-bit PCM
+    cut.write_bytes(data[: len(data) - (info.frames * info.channels * 2) + keep])
+    line = one_error_line(_import(tmp_path / "ds", src))
+    assert str(cut) in line and "truncated" in line
+    assert not (tmp_path / "ds").exists()

@@ -147,7 +147,7 @@ def read_any(
         )
     if y.shape[0] == 0:
         raise UsageError(f"{path} holds no samples (an empty audio file)")
-    window_s = (mfcc or MfccSettings()).window_s
+    window_s = (mfcc or MfccSettings.model_validate({})).window_s
     if y.shape[0] < round(window_s * sr):
         raise UsageError(
             f"{path} is {1000 * y.shape[0] / sr:.1f} ms long, shorter than one analysis window "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from avgcli import __version__
 from avgcli.camera import scaled_camera
@@ -36,7 +37,7 @@ def run_init(
     # Settings only: what a run wrote (recordings, tables, models and which of them are
     # active) stays behind, all at once: clearing `models` alone would leave `active_models`
     # naming models that are gone, which the manifest's validation refuses.
-    written = {"recordings": [], "tables": {}, "models": {}, "active_models": {}}
+    written: dict[str, Any] = {"recordings": [], "tables": {}, "models": {}, "active_models": {}}
     m = m.model_copy(deep=True, update=written)
     m.name = name or folder.resolve().name
     if image_width is not None:
