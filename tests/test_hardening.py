@@ -270,6 +270,36 @@ def test_a_bad_weights_file_is_refused_in_one_line(
     assert want.get(case, "another model") in line
 
 
+def test_safe_loader_on_checkpoints_and_state_dicts(tmp_path: Path) -> None:
+    """What ``--resume`` reads (a checkpoint: state dicts plus plain values) loads; the three
+    bad cases are refused in one line that names the file."""
+    from avgcli.errors import UsageError
+    from avgcli.weights import check_state_dict, load_torch_file, load_weights_into
+
+    net, other = torch.nn.Linear(3, 2), torch.nn.Linear(4, 2)
+    ck = tmp_path / "checkpoint.pt"
+    torch.save({"model": net.state_dict(), "epoch": 3, "history": "[]"}, ck)
+    state = load_torch_file(ck)
+    assert state["epoch"] == 3 and check_state_dict(net, state["model"], ck).keys() == {
+        "weight",
+        "bias",
+    }
+    torch.save(other.state_dict(), tmp_path / "other.pt")
+    _bad_weights("code-torch", ck, ck, tmp_path / "code.pt")
+    _bad_weights("truncated", ck, ck, tmp_path / "cut.pt")
+    for name, needle in [
+        ("code.pt", "pickled objects or code"),
+        ("cut.pt", "truncated"),
+        ("other.pt", "another model (Linear: 1 of another shape (e.g. 'weight': (2, 4)"),
+        ("missing.pt", "no such file"),
+    ]:
+        with pytest.raises(UsageError) as e:
+            load_weights_into(net, tmp_path / name)
+        msg = str(e.value)
+        assert msg.startswith(f"refused weights file {tmp_path / name}: ") and needle in msg
+        assert "\n" not in msg and "weights_only" not in msg
+
+
 def test_every_torch_load_goes_through_the_safe_loader() -> None:
     hits = [
         f"{p.relative_to(REPO)}:{i}"
