@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable, Sequence
-from typing import Any
 
 import numpy as np
 
@@ -188,17 +187,6 @@ def paired_difference(
         scale = n_eff / n
     ci = newcombe_paired(a * scale, b * scale, c * scale, d * scale)
     return round(float(x1.mean() - x2.mean()), 4), ci
-
-
-def strict(obj: Any) -> Any:
-    """``obj`` with every NaN or infinite float replaced by ``None`` (strict JSON)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: strict(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [strict(v) for v in obj]
-    return obj
 
 
 def fmt_points(d: float | None, ci: Interval = None) -> str:

@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from avgcli.stats import clustered_ci, effective_n, fmt, proportion_ci, strict, wilson
+from avgcli.fsio import finite as strict
+from avgcli.stats import clustered_ci, effective_n, fmt, proportion_ci, wilson
 
 
 @pytest.mark.parametrize(

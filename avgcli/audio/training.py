@@ -38,6 +38,7 @@ from avgcli.audio.table import AudioData
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path
 from avgcli.seeding import stable_seed
+from avgcli.weights import load_torch_file
 
 Progress = Callable[[int, int, str], None]
 
@@ -231,7 +232,7 @@ def fit(job: FitJob) -> FitResult:
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     history: list[dict[str, float]] = []
     if job.resume and checkpoint is not None and checkpoint.is_file():
-        ck = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        ck = load_torch_file(checkpoint)  # one-line refusal of a damaged or foreign file
         # A constant rate may continue for more epochs; a one-cycle schedule is planned for
         # its epochs, so those must match too.
         old = ck.get("recipe", {})

@@ -23,6 +23,7 @@ from rich.progress import (
 )
 
 from avgcli.errors import AvgError
+from avgcli.fsio import finite
 from avgcli.manifest.io import default_dataset
 
 console = Console(stderr=True, highlight=False)
@@ -95,10 +96,9 @@ def handle_errors() -> Iterator[None]:
 
 
 def print_json(obj: Any) -> None:
-    """One strict-JSON object on stdout: NaN and infinities become null."""
-    from avgcli.stats import strict
-
-    sys.stdout.write(json.dumps(strict(obj), indent=2, default=str, allow_nan=False) + "\n")
+    """Print ``obj`` as one strict JSON object: an undefined figure (NaN, inf) is ``null``."""
+    text = json.dumps(finite(obj), indent=2, default=str, allow_nan=False)
+    sys.stdout.write(text + "\n")
     sys.stdout.flush()
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from avgcli import __version__
 from avgcli.camera import scaled_camera
@@ -33,12 +34,12 @@ def run_init(
     if target.exists() and not force:
         raise UsageError(f"{target} exists; pass --force to replace it")
     m = load_manifest(source)
-    m = m.model_copy(deep=True)
+    # Settings only: what a run wrote (recordings, tables, models and which of them are
+    # active) stays behind, all at once: clearing `models` alone would leave `active_models`
+    # naming models that are gone, which the manifest's validation refuses.
+    written: dict[str, Any] = {"recordings": [], "tables": {}, "models": {}, "active_models": {}}
+    m = m.model_copy(deep=True, update=written)
     m.name = name or folder.resolve().name
-    m.recordings = []
-    m.tables = {}
-    m.active_models = {}  # first: the manifest refuses an active model that is not in models
-    m.models = {}
     if image_width is not None:
         if m.camera is None:
             raise UsageError(f"--image-width: {source} has no camera settings to scale")

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import soundfile as sf
 
-from avgcli.fsio import atomic_write_bytes, atomic_write_json
+from avgcli.fsio import atomic_write_bytes, atomic_write_json, finite
 
 
 class TraceObserver(Protocol):
@@ -76,7 +76,7 @@ class Trace:
 
     def _write(self, kind: str, fields: dict[str, Any], data: dict[str, Any]) -> None:
         line = {"t": round(time.time(), 3), "episode": self.episode, "step": kind, **fields}
-        self._f.write(json.dumps(line, default=_json_default) + "\n")
+        self._f.write(json.dumps(finite(line), default=_json_default, allow_nan=False) + "\n")
         self._f.flush()
         if self.observer is not None:
             try:

@@ -1,0 +1,98 @@
+"""Every script in benchmarks/ runs end to end at tiny sizes, so that none can rot unnoticed.
+
+A benchmark is run by hand and cited in the docs (the README's grounding latency comes from
+``benchmarks/grounding.py``); nothing else runs it, so a change in the code it calls broke it
+silently once (``TrainStep.forward() missing ... 'landmark'``). Here each one runs as a user
+would run it, in a subprocess, with the flags that make it small; the numbers mean nothing.
+A new script must be added to :data:`SCRIPTS`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BENCH = REPO / "benchmarks"
+
+#: script -> its arguments at tiny size ({ds}: a tiny imported audio data set, {gds}: toy scenes
+#: with a one-epoch grounding model, {tmp}: a folder).
+SCRIPTS: dict[str, list[str]] = {
+    "audio.py": ["--tiny"],
+    "calibrate_twin.py": ["--trials", "1", "--poses", "8", "--methods", "park"],
+    "coco_ap_agreement.py": ["-d", "{gds}"],
+    "coco_round_trip.py": ["-d", "{gds}", "--work", "{tmp}/round-trip"],
+    "audio_recipes.py": ["--dataset", "{ds}", "--variant", "paper", "--seeds", "0", "--tiny"],
+    "grounding.py": ["--tiny", "--json"],
+    "record_speed.py": ["--takes", "1"],
+    "sim_cell_snr.py": ["--bottles", "1", "--contents", "hawthorn"],
+    "sim_scenes_figure.py": ["--out", "{tmp}/sim_scenes.png"],
+    "sim_spectrograms.py": ["--out", "{tmp}/sim_spectrograms.png"],
+}
+
+
+def test_every_benchmark_script_is_exercised() -> None:
+    assert sorted(p.name for p in BENCH.glob("*.py")) == sorted(SCRIPTS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", sorted(SCRIPTS))
+def test_benchmark_runs_at_tiny_size(script: str, tmp_path: Path) -> None:
+    ds = ""
+    if "{ds}" in " ".join(SCRIPTS[script]):
+        from tests.test_audio_data import make_dataset
+
+        ds = str(make_dataset(tmp_path, takes=4).root)
+    if "{gds}" in " ".join(SCRIPTS[script]):
+        ds = str(_toy_grounding(tmp_path / "gds"))
+    args = [a.format(ds=ds, gds=ds, tmp=tmp_path) for a in SCRIPTS[script]]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    r = subprocess.run(
+        [sys.executable, str(BENCH / script), *args],
+        cwd=tmp_path,  # a script that writes beside itself by mistake would show in the repo
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, f"{script} failed:\n{r.stdout}\n{r.stderr[-3000:]}"
+    assert r.stdout.strip(), f"{script} printed nothing"
+    if script == "grounding.py":
+        out = json.loads(r.stdout)
+        assert out["train_images_per_s"] > 0 and out["default_latency_ms"] > 0
+    elif script.startswith("coco_"):
+        out = json.loads(r.stdout)  # these print one JSON object
+        assert isinstance(out, dict) and len(out) >= 2
+    elif script == "calibrate_twin.py":
+        assert "mm mean" in r.stdout and "park" in r.stdout  # its fixed-width table
+    elif script.startswith("sim_") and "--out" in args:
+        assert Path(args[args.index("--out") + 1]).stat().st_size > 0
+    else:
+        assert "|" in r.stdout or "x real time" in r.stdout  # its table
+
+
+def _toy_grounding(folder: Path) -> Path:
+    """Toy scenes of every type (train 4, val 1, test 2 each) and a one-epoch grounding model."""
+    from avgcli.grounding.synthetic import write_toy_scenes
+    from avgcli.grounding.tables import build_scene_tables
+    from avgcli.manifest.io import Dataset
+    from avgcli.manifest.paper import paper_manifest
+    from avgcli.manifest.schema import SplitCounts
+    from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
+
+    ds = Dataset(folder, paper_manifest(seed=3))
+    assert ds.manifest.instructions is not None
+    for k in ds.manifest.instructions.counts:
+        ds.manifest.instructions.counts[k] = SplitCounts(train=24, val=6, test=6)
+    write_toy_scenes(ds, {"train": 4, "val": 1, "test": 2})
+    build_scene_tables(ds)
+    ds.save()
+    run_train_grounding(
+        TrainGroundingConfig(dataset=folder, epochs=1, seed=0, images_per_step=8)
+    )
+    return folder
