@@ -158,8 +158,17 @@ def _display(m: Manifest, name: str, plural: bool) -> str:
     return c.plural if plural else c.display
 
 
-def _fill(template: InstructionTemplate, slots: dict[str, str | None]) -> str:
-    return template.text.format(**{k: (v or "") for k, v in slots.items()})
+def _fill(
+    template: InstructionTemplate, slots: dict[str, str | None], m: Manifest, content: str | None
+) -> str:
+    """The template filled in, the content in the form its frame needs (``realise.fill``)."""
+    from avgcli.grounding.realise import fill
+
+    forms = {}
+    if content is not None:
+        c = m.content(content)
+        forms = {"obj": (c, False), "objs": (c, True), "obj2": (c, False)}
+    return fill(template.text, slots, forms)
 
 
 def generate_for_scene(
@@ -238,7 +247,7 @@ def generate_for_scene(
                 type=itype,
                 template_id=tpl.id,
                 heldout=tpl.heldout,
-                text=" ".join(_fill(tpl, slots).split()),
+                text=_fill(tpl, slots, m, content),
                 slots=slots,
                 content=content,
                 target_ids=targets,

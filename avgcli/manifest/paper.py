@@ -25,6 +25,7 @@ from avgcli.manifest.schema import (
     InstructionTemplate,
     LayoutRules,
     Manifest,
+    PhraseForms,
     Provenance,
     SceneType,
     SplitCounts,
@@ -55,8 +56,20 @@ _CONTENTS: list[tuple[str, str, str, list[str], str]] = [
         "flake",
     ),
     ("particle", "particle", "particles", ["granules", "granule"], "granular"),
-    ("empty", "nothing", "nothing", ["empty"], "empty"),
+    ("empty", "nothing", "nothing", ["empty", "empty bottle", "empty bottles"], "empty"),
 ]
+
+# Phrase forms where a content is not written like a noun of stuff (issue 13): an empty
+# bottle is "the empty bottle", "a bottle with nothing in it", "find all the empty bottles".
+_FORMS: dict[str, PhraseForms] = {
+    "empty": PhraseForms(
+        article=False,
+        adjective="empty",
+        with_phrase="nothing in it",
+        noun="empty bottle",
+        noun_plural="empty bottles",
+    ),
+}
 
 ACTIONS = ("yaw", "roll", "pitch", "shake")
 BOWL_COLOURS = ["red", "green", "blue", "yellow", "purple", "orange"]
@@ -238,7 +251,15 @@ def default_camera(width: int = 256, height: int = 256, height_m: float = 1.0) -
 def paper_manifest(name: str = "paper", seed: int = 0) -> Manifest:
     """Build the paper's protocol as a fresh manifest (no recordings yet)."""
     contents = [
-        Content(id=i, name=n, display=d, plural=p, aliases=a, kind=k)  # type: ignore[arg-type]
+        Content(
+            id=i,
+            name=n,
+            display=d,
+            plural=p,
+            aliases=a,
+            kind=k,  # type: ignore[arg-type]
+            forms=_FORMS.get(n, PhraseForms()),
+        )
         for i, (n, d, p, a, k) in enumerate(_CONTENTS)
     ]
     actions = [

@@ -46,6 +46,24 @@ def _check_relative(path: str) -> str:
 RelPath = Annotated[str, Field(min_length=1)]
 
 
+class PhraseForms(_Model):
+    """How a content is written in the frames a sentence puts it in (issue 13: no generated
+    sentence may say "the bottle that holds the nothing"). Unset forms fall back to
+    ``display`` / ``plural`` (the right thing for every content but ``empty``);
+    :mod:`avgcli.grounding.realise` picks the frame from the words around a template's slot."""
+
+    article: bool = True
+    """Whether the bare form takes an article ('the hawthorn'; 'nothing' takes none)."""
+    adjective: str | None = None
+    """Before 'bottle': 'the hawthorn bottle', 'the empty bottle'. Default: display."""
+    with_phrase: str | None = None
+    """After 'a bottle with', replacing the template's article: 'nothing in it'."""
+    noun: str | None = None
+    """Standing for its bottle after a determiner: 'find the ___'. Default: display."""
+    noun_plural: str | None = None
+    """Plural of ``noun``: 'find all the ___' ('empty bottles'). Default: plural."""
+
+
 class Content(_Model):
     """One thing a bottle can hold."""
 
@@ -58,6 +76,8 @@ class Content(_Model):
     )
     kind: ContentKind = "granular"
     """How the contents sound: grains, a liquid, light flakes, or nothing."""
+    forms: PhraseForms = Field(default_factory=PhraseForms)
+    """Phrase forms for sentence frames other than the bare noun (see ``PhraseForms``)."""
 
 
 class Action(_Model):
