@@ -58,6 +58,14 @@ def command(
         int | None,
         typer.Option("--limit", help="Table III: at most this many instructions per scene type."),
     ] = None,
+    phrasings: Annotated[
+        Path | None,
+        typer.Option(
+            "--phrasings",
+            help="Re-word the test instructions with the phrasings in this file "
+            "(TYPE<TAB>TEMPLATE a line; docs/grounding.md).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -86,6 +94,7 @@ def command(
             split=split,
             method=method,
             limit=limit,
+            phrasings=phrasings,
         )
         with progress_bar("eval-offline", enabled=not json_) as update:
             result = run_eval_offline(cfg, progress=update)

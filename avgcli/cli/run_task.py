@@ -83,6 +83,14 @@ def command(
     trace: Annotated[
         Path | None, typer.Option("--trace", help="Trace folder (default: dataset/traces/...).")
     ] = None,
+    phrasings: Annotated[
+        Path | None,
+        typer.Option(
+            "--phrasings",
+            help="With --episodes: word each drawn instruction with a phrasing from this file "
+            "(TYPE<TAB>TEMPLATE a line; docs/grounding.md).",
+        ),
+    ] = None,
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     seed: SeedOpt = None,
@@ -109,8 +117,15 @@ def command(
             grounding_model=grounding_model,
             threshold=threshold,
             trace_dir=trace,
+            phrasings=phrasings,
         )
         result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
+        for note in result.notices:
+            console.print(f"note: {note}", markup=False)
+        if result.phrasings is not None and not json_:
+            p = result.phrasings
+            acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"
+            out.print(f"phrasings {p['file']}: {p['n']} instructions, parse accuracy {acc}")
         if not json_:
             out.print(_table(result))
             if scene in (1, 2) or episodes is None:
@@ -120,15 +135,21 @@ def command(
             path = add_to_report(report, result, scene)
             console.print(f"report: {path}")
         if json_:
+            extra: dict[str, object] = {}
+            if result.phrasings is not None:
+                extra["phrasings"] = result.phrasings
+            if result.notices:
+                extra["notices"] = result.notices
             if compare:
                 print_json(
                     {
                         "compare": [r.to_json(result.trace) for r in result.reports],
                         "trace": result.trace,
+                        **extra,
                     }
                 )
             else:
-                print_json(result.reports[0].to_json(result.trace))
+                print_json({**result.reports[0].to_json(result.trace), **extra})
         if result.error:
             console.print(
                 f"[bold red]error:[/] {result.error}; the world was made safe, "

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -101,10 +103,18 @@ def scene_classes(ds: Dataset) -> list[str]:
     return ["bottle", "bowl", *rest]
 
 
-def load_instructions(ds: Dataset, scenes: SceneSet) -> InstructionSet:
-    """Instructions whose scene is in ``scenes``, with targets as masks over its objects."""
+def load_instructions(
+    ds: Dataset, scenes: SceneSet, rewrite: Callable[[dict[str, Any]], str | None] | None = None
+) -> InstructionSet:
+    """Instructions whose scene is in ``scenes``, with targets as masks over its objects.
+
+    ``rewrite``: row -> the sentence to use instead of ``row["text"]`` (``None``: leave the
+    instruction out); the re-worded ones all count as held-out phrasings."""
     where = {sid: i for i, sid in enumerate(scenes.scene_ids)}
     rows = [r for r in read_table(ds, "instructions").to_pylist() if r["scene_id"] in where]
+    if rewrite is not None:
+        texts = [rewrite(r) for r in rows]
+        rows = [{**r, "text": t, "heldout": True} for r, t in zip(rows, texts, strict=True) if t]
     n_max = scenes.boxes.shape[1]
     target = torch.zeros(len(rows), n_max, dtype=torch.bool)
     dest = torch.full((len(rows),), -1, dtype=torch.long)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from avgcli.grounding.boxes import average_precision, box_iou, box_right
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
 from avgcli.grounding.infer import SceneScores, score_scenes, select
 from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import parse_instruction
+from avgcli.grounding.parse import InstructionRefused, parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
 
@@ -85,22 +86,26 @@ def evaluate_split(
     split: str = "test",
     batch: int = 16,
     keep_examples: int = 0,
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
+
+    ``rewrite``: re-words the instructions (``--phrasings``, :func:`load_instructions`); a
+    sentence the parse refuses counts as a miss (the robot would not start on it).
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]).
     """
     classes = net.cfg.classes
     scenes = load_scenes(ds, (split,), classes)
-    instr = load_instructions(ds, scenes)
+    instr = load_instructions(ds, scenes, rewrite)
     per_scene: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(instr.scene.tolist()):
         per_scene[s].append(i)
     dets: list[SceneScores] = []
     ok = np.zeros(len(instr.texts), bool)
     picked: dict[int, tuple[list[int], int | None]] = {}
-    parsed = [parse_instruction(t, ds.manifest) for t in instr.texts]
+    parsed = [_parse_or_none(t, ds) for t in instr.texts]
     S = len(scenes.scene_ids)
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
@@ -110,6 +115,9 @@ def evaluate_split(
             dets.append(sc)
             for j, i in enumerate(per_scene[s]):
                 p = parsed[i]
+                if p is None:  # refused: nothing grounded, a miss
+                    picked[i] = ([], None)
+                    continue
                 cands, dest = select(
                     sc, sc.probs[j], classes, p.destination is not None, p.relation is not None
                 )
@@ -143,6 +151,13 @@ def evaluate_split(
     if keep_examples:
         result["examples"] = _examples(scenes, instr, dets, picked, ok, keep_examples, classes)
     return result
+
+
+def _parse_or_none(text: str, ds: Dataset) -> Any:
+    try:
+        return parse_instruction(text, ds.manifest)
+    except InstructionRefused:
+        return None
 
 
 def _examples(
@@ -230,7 +245,12 @@ def report_markdown(ds: Dataset, result: dict[str, Any], folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict[str, Any]:
+def evaluate_grounding(
+    ds: Dataset,
+    model_dir: Path,
+    report: Any = None,
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None,
+) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
     ``report``: an :class:`avgcli.report.Report` (gets a "Grounding" section, example PNGs and
@@ -242,7 +262,8 @@ def evaluate_grounding(ds: Dataset, model_dir: Path, report: Any = None) -> dict
     from avgcli.grounding.train import load_model
 
     net, vocab = load_model(Path(model_dir))
-    result = evaluate_split(ds, net, vocab, "test", keep_examples=2 if report is not None else 0)
+    keep = 2 if report is not None else 0
+    result = evaluate_split(ds, net, vocab, "test", keep_examples=keep, rewrite=rewrite)
     if report is not None:
         folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)
         md = report_markdown(ds, result, folder)

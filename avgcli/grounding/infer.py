@@ -22,7 +22,7 @@ from avgcli.errors import UsageError
 from avgcli.grounding.data import encode_texts, to_float
 from avgcli.grounding.head import detect
 from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import ParsedInstruction, parse_instruction
+from avgcli.grounding.parse import ParsedInstruction, bowl_colours, parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.schema import Manifest
 
@@ -41,9 +41,13 @@ class GroundedObject:
 
 @dataclass
 class Grounding:
+    """``absent``: one line saying what the sentence names that the image does not show
+    ("I see no purple bowl"); the closed loop then refuses before the arm moves."""
+
     parsed: ParsedInstruction
     candidates: list[GroundedObject]
     destination: GroundedObject | None
+    absent: str | None = None
 
 
 @dataclass
@@ -115,6 +119,47 @@ def select(
         if bowls:
             dest = max(bowls, key=lambda i: float(probs[i, 1]))
     return cands, dest
+
+
+def absent_message(
+    rgb: np.ndarray,
+    scores: SceneScores,
+    classes: list[str],
+    parsed: ParsedInstruction,
+    colours: list[str],
+    min_detection: float = 0.25,
+) -> str | None:
+    """What ``parsed`` names that the detections in ``scores`` do not show, as one line, or
+    ``None``. Checked: a bottle at all; a bowl of the named colour (hue of the detected bowls,
+    :mod:`avgcli.grounding.colour`); enough bowls for a position word ("middle" needs three,
+    "left"/"right" two); the named landmark, where the candidate head knows its class.
+    Detections scoring at least ``min_detection`` count (liberal: refusing a valid instruction
+    costs a task)."""
+    from avgcli.grounding.colour import box_hue, fits
+
+    seen = scores.det_scores >= min_detection
+
+    def found(cls: str) -> list[int]:
+        if cls not in classes:
+            return []
+        return ((scores.classes == classes.index(cls)) & seen).nonzero().flatten().tolist()
+
+    if not found("bottle"):
+        return "I see no bottle on the table"
+    if parsed.destination is not None:
+        bowls = found("bowl")
+        word = parsed.destination
+        if parsed.destination_kind == "colour":
+            hues = [box_hue(rgb, tuple(float(v) for v in scores.boxes[i])) for i in bowls]
+            if not any(fits(h, word, colours) for h in hues):
+                return f"I see no {word} bowl"
+        elif parsed.destination_kind == "position":
+            need = 3 if word == "middle" else 2
+            if len(bowls) < need:
+                return f"I see no {word} bowl ({len(bowls)} bowl{'s' * (len(bowls) != 1)} seen)"
+    if parsed.landmark is not None and parsed.landmark in classes and not found(parsed.landmark):
+        return f"I see no {parsed.landmark}"
+    return None
 
 
 class Grounder:
@@ -194,10 +239,12 @@ class Grounder:
             wants_destination=parsed.destination is not None,
             single=parsed.relation is not None,
         )
+        colours = bowl_colours(self.manifest)
         return Grounding(
             parsed=parsed,
             candidates=[self._object(scores, i, float(probs[i, 0]), depth) for i in cands],
             destination=None
             if dest is None
             else self._object(scores, dest, float(probs[dest, 1]), depth),
+            absent=absent_message(rgb, scores, self.net.cfg.classes, parsed, colours),
         )

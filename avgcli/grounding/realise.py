@@ -106,8 +106,10 @@ def _form(c: Content, plural: bool, where: str, out: str) -> tuple[str, str]:
     bare = c.plural if plural else c.display
     if where == "adjective":
         return out, f.adjective or c.display
-    if where == "with" and f.with_phrase:
-        return _TRAILING_ARTICLE.sub("", out), f.with_phrase
+    if where == "with" and f.with_phrase:  # "bottles with nothing in them"
+        many = "bottles" in tokenize(out)[-3:]
+        phrase = re.sub(r"\bit$", "them", f.with_phrase) if many else f.with_phrase
+        return _TRAILING_ARTICLE.sub("", out), phrase
     if where == "of" and not f.article:
         m = _TRAILING_BOTTLE_OF.search(out)
         if m:  # "each bottle of nothing" -> "each empty bottle"

@@ -35,6 +35,7 @@ class EvalOfflineConfig:
     split: str = "test"
     method: str | None = None
     limit: int | None = None
+    phrasings: Path | None = None  # re-word the test instructions with this file's phrasings
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -46,6 +47,13 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
     ds = Dataset.open(cfg.dataset)
+    rewrite = None
+    if cfg.phrasings is not None:
+        from avgcli.grounding.phrasings import Rephraser
+
+        if cfg.audio_only:
+            raise UsageError("--phrasings re-words instructions; it does not go with --audio-only")
+        rewrite = Rephraser.load(cfg.phrasings, ds.manifest)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     out: dict[str, Any] = {}
     md: list[str] = []
@@ -71,7 +79,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
 
         g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
         rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
-        grounding = evaluate_grounding(ds, g_dir, rep)
+        grounding = evaluate_grounding(ds, g_dir, rep, rewrite=rewrite)
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
@@ -87,6 +95,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 audio_model=audio_dir,
                 grounding_model=cfg.grounding_model,
                 limit=cfg.limit,
+                rewrite=rewrite,
             ),
             progress=progress,
         )
@@ -101,6 +110,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         rep.write()
         out["table3"] = rows
         md.append("Table III: the audio-visual system (offline, test split)\n\n" + table)
+    if rewrite is not None:
+        out["phrasings"] = rewrite.summary()
+        md.append(_phrasings_markdown(out["phrasings"]))
     out["report_dir"] = str(report_dir)
     out["markdown"] = "\n\n".join(md)
     _check_keys(out)
@@ -119,6 +131,14 @@ def _grounding_markdown(g: dict[str, Any]) -> str:
             f"| held-out phrasings | {g['tra_heldout_phrasings']:.1%} | {g.get('n_heldout', '')} |",
             f"| candidate head mAP@0.5 | {g['map50']:.1%} | |",
         ]
+    )
+
+
+def _phrasings_markdown(p: dict[str, Any]) -> str:
+    acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"
+    return (
+        f"Phrasings {p['file']}: the test instructions re-worded ({p['n']}); parse accuracy "
+        f"{acc}. TRA and Table III above are on these sentences."
     )
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from avgcli.drivers.base import ActionSpec
 from avgcli.drivers.replay import ReplayDriver
 from avgcli.errors import UsageError
+from avgcli.grounding.parse import InstructionRefused
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
@@ -47,6 +48,8 @@ class Table3Config:
     grounding_model: Path | None = None
     seed: int | None = None
     limit: int | None = None  # at most this many instructions per scene type (quick runs)
+    # row -> the sentence to use instead (``--phrasings``; None leaves the instruction out)
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,6 +78,9 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
     listener = make_listener(cfg.policy, ds, audio_dir, None)
     scenes = {r["scene_id"]: r for r in read_table(ds, "scenes").to_pylist()}
     instr = [r for r in read_table(ds, "instructions").to_pylist() if r["split"] == "test"]
+    if cfg.rewrite is not None:
+        worded = [(r, cfg.rewrite(r)) for r in instr]
+        instr = [{**r, "text": t} for r, t in worded if t]
     if cfg.scene is not None:
         if cfg.scene not in {s.id for s in m.scene_types}:
             raise UsageError(f"--scene {cfg.scene}: no such scene type in the manifest")
@@ -112,10 +118,16 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
             driver.use_scene(rgb, depth, layout, ep_seed)
             truth = truth_from_instruction(row)
             rng = np.random.default_rng(ep_seed)
-            grounding = grounder.ground(rgb, depth, row["text"])
+            st = stats[int(row["scene_type"])]
+            try:
+                grounding = grounder.ground(rgb, depth, row["text"])
+            except InstructionRefused:  # a re-worded sentence the parse refuses: a miss
+                st["tra"].append(0.0)
+                st["otsr"].append(0.0)
+                st["actions"].append(0.0)
+                continue
             ep = run_episode(driver, _Fixed(grounding), listener, actions, row["text"], rng)
             after = driver.layout
-            st = stats[int(row["scene_type"])]
             st["tra"].append(float(grounding_correct(grounding, truth, layout)))
             st["ara"].extend(float(c) for c in ep.audio_correct)
             st["otsr"].append(float(judge(ep, truth, after)))

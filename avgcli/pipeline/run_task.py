@@ -49,6 +49,7 @@ class RunTaskConfig:
     grounding_model: Path | None = None
     threshold: float | None = None
     trace_dir: Path | None = None
+    phrasings: Path | None = None  # render drawn instructions with these (issue 12 §4)
 
 
 @dataclass
@@ -83,6 +84,8 @@ class RunTaskResult:
     trace: str
     error: str | None = None
     interrupted: bool = False
+    notices: list[str] = field(default_factory=list)  # how the parse read the instruction
+    phrasings: dict[str, Any] | None = None  # {"file", "n", "parse_accuracy"}
 
 
 def make_listener(
@@ -156,7 +159,9 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
+    # Everything that can refuse the sentence happens here, before the driver connects.
     parsed = parse_instruction(cfg.instruction, m) if cfg.instruction else None
+    phrasing = _Phrasings.load(cfg, m)
     g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
     a_dir = (
         model_dir(ds, "audio", cfg.audio_model, "--audio-model")
@@ -177,6 +182,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     }
     reports = {p: PolicyReport(p) for p in policies}
     result = RunTaskResult(list(reports.values()), str(folder))
+    result.notices = list(parsed.notices) if parsed else []
     n_episodes = cfg.episodes or 1
     meta = {
         "instruction": cfg.instruction,
@@ -201,15 +207,28 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                     _set_scene(driver, st, ep_seed, cfg)
                     layout = driver.capture().layout
                     text, truth = _instruction_and_truth(cfg, m, parsed, layout, st, ep_seed)
+                    refused = None
+                    if phrasing is not None:
+                        text, refused = phrasing.rephrase(
+                            m, layout, st, ep_seed, policy == policies[0]
+                        )
                     trace.begin_episode(
                         index, policy=policy, text=text, scene_type=st.id, seed=ep_seed
                     )
                     index += 1
                     rng = np.random.default_rng(stable_seed(ep_seed, "policy-rng", policy))
-                    ep = run_episode(driver, grounder, listeners[policy], actions, text, rng, trace)
+                    if refused is not None:  # the parse refused it: nothing moves
+                        ep = EpisodeResult(text, st.instruction_type, None, policy, refused=refused)
+                        trace.step("refused", message=refused)
+                    else:
+                        ep = run_episode(
+                            driver, grounder, listeners[policy], actions, text, rng, trace
+                        )
+                    if ep.refused is not None and cfg.instruction is not None:
+                        raise UsageError(f"{ep.refused}; nothing was moved")
                     after = driver.capture().layout if ep.error is None else None
                     success: bool | None
-                    if ep.error is not None:
+                    if ep.error is not None or ep.refused is not None:
                         success = False
                     elif truth is not None and after is not None:
                         success = judge(ep, truth, after)
@@ -227,9 +246,10 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                     )
                     if on_step is not None:
                         mark = {True: "ok", False: "FAIL", None: "?"}[success]
+                        why = f", refused: {ep.refused}" if ep.refused else ""
                         on_step(
                             f"[{policy}] #{k + 1}: {text}  -> {mark} "
-                            f"({ep.sound_actions} sound actions)"
+                            f"({ep.sound_actions} sound actions{why})"
                         )
                     if ep.error is not None:
                         result.error, result.interrupted = ep.error, ep.interrupted
@@ -239,6 +259,8 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
             trace.step("error", message=result.error)
         finally:
             driver.disconnect()
+            if phrasing is not None:
+                result.phrasings = phrasing.summary()
             trace.step(
                 "end", error=result.error, summary=[r.to_json(str(folder)) for r in result.reports]
             )
@@ -258,6 +280,65 @@ def _instruction_and_truth(
     if instr is None:
         raise UsageError(f"scene type {st.id} gave a scene with no valid instruction")
     return instr.text, truth_from_instruction(instr)
+
+
+@dataclass
+class _Phrasings:
+    """``--phrasings FILE``: each drawn instruction re-worded with a phrasing from FILE."""
+
+    file: Path
+    items: list[Any]
+    parsed_right: list[bool] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, cfg: RunTaskConfig, m: Manifest) -> _Phrasings | None:
+        from avgcli.grounding.phrasings import load_phrasings
+
+        if cfg.phrasings is None:
+            return None
+        if cfg.instruction is not None:
+            raise UsageError(
+                "--phrasings re-words the drawn instructions of --episodes K; it does not go "
+                "with an instruction text"
+            )
+        items = load_phrasings(cfg.phrasings)
+        if cfg.scene is not None and cfg.scene in {st.id for st in m.scene_types}:
+            itype = m.scene_type(cfg.scene).instruction_type
+            if not any(p.type == itype for p in items):
+                raise UsageError(
+                    f"--phrasings {cfg.phrasings}: no {itype} phrasing for --scene {cfg.scene}"
+                )
+        return cls(cfg.phrasings, items)
+
+    def rephrase(
+        self, m: Manifest, layout: Any, st: Any, seed: int, count: bool
+    ) -> tuple[str, str | None]:
+        """``(text, refusal)`` of the episode's drawn instruction in a phrasing from the file;
+        ``count``: score its parse (once per episode, not per policy)."""
+        from avgcli.grounding.parse import InstructionRefused, parse_instruction
+        from avgcli.grounding.phrasings import choose, parse_matches, render
+
+        rng = np.random.default_rng(stable_seed(seed, "instruction"))
+        instr = _draw_instruction(m, layout, st.instruction_type, rng)
+        ph = choose(self.items, st.instruction_type, seed)
+        if instr is None or ph is None:
+            raise UsageError(
+                f"{self.file}: no {st.instruction_type} phrasing for scene type {st.id}; "
+                "add one or pick another --scene"
+            )
+        text = render(ph, instr, m)
+        try:
+            parsed, refusal = parse_instruction(text, m), None
+        except InstructionRefused as e:
+            parsed, refusal = None, str(e)
+        if count:
+            self.parsed_right.append(parse_matches(parsed, instr))
+        return text, refusal
+
+    def summary(self) -> dict[str, Any]:
+        n = len(self.parsed_right)
+        acc = round(sum(self.parsed_right) / n, 4) if n else None
+        return {"file": str(self.file), "n": n, "parse_accuracy": acc}
 
 
 def _set_scene(driver: Driver, st: Any, seed: int, cfg: RunTaskConfig) -> None:

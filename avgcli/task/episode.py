@@ -95,6 +95,7 @@ class EpisodeResult:
     success: bool | None = None
     error: str | None = None
     interrupted: bool = False
+    refused: str | None = None  # "I see no purple bowl": nothing was moved
 
     @property
     def sound_actions(self) -> int:
@@ -156,6 +157,12 @@ def run_episode(
             candidates=[_obj_json(c) for c in grounding.candidates],
             destination=_obj_json(grounding.destination) if grounding.destination else None,
         )
+    absent = getattr(grounding, "absent", None)
+    if absent:  # the sentence names what the table does not show: refuse before moving
+        result.refused = absent
+        if trace is not None:
+            trace.step("refused", message=absent)
+        return result
     try:
         _execute(driver, grounding, listener, actions, rng, trace, layout, result)
     except (DriverError, KeyboardInterrupt) as e:
