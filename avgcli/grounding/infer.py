@@ -150,7 +150,8 @@ def absent_message(
         bowls = found("bowl")
         word = parsed.destination
         if parsed.destination_kind == "colour":
-            hues = [box_hue(rgb, tuple(float(v) for v in scores.boxes[i])) for i in bowls]
+            boxes = [scores.boxes[i].tolist() for i in bowls]
+            hues = [box_hue(rgb, (b[0], b[1], b[2], b[3])) for b in boxes]
             if not any(fits(h, word, colours) for h in hues):
                 return f"I see no {word} bowl"
         elif parsed.destination_kind == "position":

@@ -13,6 +13,9 @@ The no-audio baseline hears nothing and chooses uniformly at random: one candida
 existence, a uniformly drawn non-empty subset of the candidates for classification, a coin
 flip for the exploratory answer.
 
+A grounding whose ``absent`` is set (the sentence names a bowl or landmark the image does not
+show: "I see no purple bowl") is refused after the capture, before any motion command.
+
 A driver fault, a timeout or Ctrl-C makes the world safe (a held bottle is put back, the arm
 goes home), is written to the trace, and ends the episode with ``error`` set.
 """
