@@ -344,6 +344,18 @@ def test_unseen_bowl_answered_in_one_line_with_zero_motion(
     assert counted["drivers"][-1]._commands > 0
 
 
+def test_run_task_prints_the_spelling_notice_and_runs(
+    paper_ds: Dataset, counted: dict[str, Any]
+) -> None:
+    seed, have = _seed_without(paper_ds, "purple")
+    lines: list[str] = []
+    text = f"Pleese find the botle with the hawthron, put it in the {have[0]} bowl"
+    result = run_task(_cfg(paper_ds, text, counted["model"], seed), on_step=lines.append)
+    assert lines[:2] == ["note: read 'botle' as 'bottle'", "note: read 'hawthron' as 'hawthorn'"]
+    assert result.notices == [ln[len("note: ") :] for ln in lines if ln.startswith("note: ")]
+    assert len(result.reports[0].episodes) == 1 and counted["drivers"][-1]._commands > 0
+
+
 # --- --phrasings on a toy data set ----------------------------------------------------------
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory: pytest.TempPathFactory) -> Path:

@@ -120,8 +120,6 @@ def command(
             phrasings=phrasings,
         )
         result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
-        for note in result.notices:
-            console.print(f"note: {note}", markup=False)
         if result.phrasings is not None and not json_:
             p = result.phrasings
             acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"

@@ -183,6 +183,9 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     reports = {p: PolicyReport(p) for p in policies}
     result = RunTaskResult(list(reports.values()), str(folder))
     result.notices = list(parsed.notices) if parsed else []
+    for note in result.notices:  # "read 'hawthron' as 'hawthorn'", before anything runs
+        if on_step is not None:
+            on_step(f"note: {note}")
     n_episodes = cfg.episodes or 1
     meta = {
         "instruction": cfg.instruction,
