@@ -57,6 +57,8 @@ def parse(text: str) -> tuple[Any, ...]:
          ("existence", "wax_pill", "right", None, None)),
         ("Put any bottle with oysters in the bowl in the middle",
          ("existence", "oyster", "middle", None, None)),
+        ("Check all the bottles and put the one with pills in the red bowl",
+         ("existence", "pill", "red", None, None)),
         ("Put every bottle of red dates into the bowl on the left, thanks",
          ("classification", "red_dates", "left", None, None)),
         ("My tablets: find them and put them in your green bowl",

@@ -18,12 +18,12 @@ instruction the relation and its landmark. Words it does not know are ignored ("
    bowl", "the leftmost bowl") or just after it ("the bowl on the left", "the bowl that is
    green"); "centre"/"center"/"central" mean "middle".
 5. **Type** (no relation): a singular quantifier ("one of", "whichever", "which of",
-   "either", "a single", "just one") -> ``existence``; else a universal one ("all", "every",
-   "each", "both") -> ``classification``; else a plural pronoun ("them", "they", "those",
-   "these") -> classification, "it" -> existence; else "bottles" -> classification, "bottle"
-   -> existence; else a plural content standing as the object ("gather the hawthorns") ->
-   classification; else existence. So "put one of these bottles with pills in the red bowl"
-   is an existence instruction although it says "bottles".
+   "either", "a single", "just one", "the one") -> ``existence``; else a universal one
+   ("all", "every", "each", "both") -> ``classification``; else a plural pronoun ("them",
+   "they", "those", "these") -> classification, "it" -> existence; else "bottles" ->
+   classification, "bottle" -> existence; else a plural content standing as the object
+   ("gather the hawthorns") -> classification; else existence. So "put one of these bottles
+   with pills in the red bowl" is an existence instruction although it says "bottles".
 
 Refused with one line (:class:`InstructionRefused`, a :class:`~avgcli.errors.UsageError`,
 ``missing`` says what): a sentence naming no content the data set knows; an existence or
@@ -42,7 +42,7 @@ from avgcli.grounding.vocab import tokenize
 from avgcli.manifest.schema import InstructionType, Manifest
 
 _SINGULAR = [["one", "of"], ["whichever"], ["which", "of"], ["either"], ["single"],
-             ["just", "one"], ["only", "one"], ["any", "one"]]  # fmt: skip
+             ["just", "one"], ["only", "one"], ["any", "one"], ["the", "one"]]  # fmt: skip
 _UNIVERSAL = {"all", "every", "each", "both"}
 _PLURAL_PRONOUNS = {"them", "they", "those", "these"}
 _HOLD_WORDS = {"with", "of", "containing", "contains", "contain", "holds", "hold", "holding",
