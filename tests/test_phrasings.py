@@ -408,3 +408,39 @@ def test_run_task_phrasings_json_and_bad_file(toy: Path, tmp_path: Path) -> None
     res = runner.invoke(app, [*args, "--phrasings", str(bad)])
     assert res.exit_code == 2 and f"{bad}:2: unknown slot {{thing}}" in res.output
     assert not (tmp_path / "t2").exists()  # refused before anything ran
+
+
+def test_table3_on_reworded_instructions(toy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Table III's rows come from the re-worded sentences (no audio model: the no-audio
+    listener stands in), and a sentence the parse refuses is a miss, not a crash."""
+    from avgcli.grounding.phrasings import Rephraser
+    from avgcli.pipeline import eval_system, run_task
+    from avgcli.pipeline.models import model_dir
+    from avgcli.task.listen import NoAudio
+
+    real = model_dir
+    monkeypatch.setattr(
+        eval_system,
+        "model_dir",
+        lambda ds, kind, ref=None, flag="": real(ds, "grounding") if kind == "grounding" else toy,
+    )
+    monkeypatch.setattr(run_task, "make_listener", lambda *a, **k: NoAudio())
+    ds = Dataset.open(toy)
+    good = Rephraser.load(HELDOUT, ds.manifest)
+    rows = eval_system.run_table3(eval_system.Table3Config(dataset=toy, rewrite=good))
+    assert sum(r["n"] for r in rows) == good.summary()["n"] > 0
+    # a file whose existence phrasing names a bowl no test scene has: refused, counted, n kept
+    odd = parse_phrasings("existence\tPut the bottle with {obj} in the bowl by the {bowl}.\n")
+    bad = Rephraser(Path("odd.tsv"), odd, ds.manifest)
+    rows = eval_system.run_table3(eval_system.Table3Config(dataset=toy, rewrite=bad))
+    assert {r["type"] for r in rows} == {"existence"} and bad.summary()["n"] > 0
+    assert all(0.0 <= r["otsr"] <= 1.0 for r in rows)
+
+
+def test_eval_offline_phrasings_refuses_audio_only(toy: Path) -> None:
+    from avgcli.cli.main import app
+
+    res = runner.invoke(
+        app, ["eval-offline", "-d", str(toy), "--audio-only", "--phrasings", str(HELDOUT)]
+    )
+    assert res.exit_code == 2 and "--audio-only" in res.output
