@@ -237,6 +237,25 @@ def test_expected_parse_of_a_row() -> None:
     assert not parse_matches(None, row)
 
 
+def test_absent_landmark_is_judged_on_faint_detections() -> None:
+    """A landmark counts as seen when the head has any detection of its class at FAINT or
+    above (a box under a bottle is often detected faintly); none at all: "I see no box"."""
+    classes = ["bottle", "bowl", "banana", "box"]
+    p = parse_instruction("Does the bottle on the box hold pills?", M)
+    box = torch.tensor([[10.0, 10.0, 30.0, 30.0]])
+
+    def scores(faint_classes: list[int]) -> SceneScores:
+        n = len(faint_classes)
+        return SceneScores(
+            boxes=box, det_scores=torch.ones(1), classes=torch.tensor([0]), probs=[],
+            faint=(box.repeat(n, 1), torch.full((n,), 0.02), torch.tensor(faint_classes)),
+        )  # fmt: skip
+
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    assert absent_message(rgb, scores([0, 3]), classes, p, ["red"]) is None
+    assert absent_message(rgb, scores([0, 2]), classes, p, ["red"]) == "I see no box"
+
+
 # --- refusals before anything moves ---------------------------------------------------------
 class _Oracle:
     """A grounder that sees the sim's true layout (detections = true boxes, score 1) and

@@ -58,15 +58,30 @@ class SceneScores:
     det_scores: torch.Tensor  # (N,)
     classes: torch.Tensor  # (N,)
     probs: list[torch.Tensor]  # per expression (N, 2): [target, destination]
+    # faint detections (score >= FAINT) as (boxes, scores, classes), when asked for: what
+    # "I see no banana" is judged on (a landmark under a bottle is often detected faintly)
+    faint: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+
+#: Lowest detection score that still counts as "something like a <landmark> is there". On the
+#: test scenes of a weakly trained model (mAP@0.5 0.29), 1.2 % of the present landmarks had no
+#: detection this strong, and 51 % of the absent ones had none (docs/grounding.md).
+FAINT = 0.01
 
 
 @torch.no_grad()
 def score_scenes(
-    net: GroundingNet, vocab: Vocab, images: torch.Tensor, texts: list[list[str]]
+    net: GroundingNet,
+    vocab: Vocab,
+    images: torch.Tensor,
+    texts: list[list[str]],
+    faint: bool = False,
 ) -> list[SceneScores]:
-    """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``."""
+    """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``;
+    ``faint``: also keep the detections scoring at least :data:`FAINT`."""
     vis = net.visual(to_float(images))
     dets = detect(net.head, vis.raw)
+    faints = detect(net.head, vis.raw, score_threshold=FAINT) if faint else [None] * len(dets)
     n_max = max(1, max(len(d[0]) for d in dets))
     B = len(images)
     boxes = torch.zeros(B, n_max, 4)
@@ -86,7 +101,7 @@ def score_scenes(
         n = len(bx)
         probs = [probs_all[k + j, :n] for j in range(len(texts[b]))]
         k += len(texts[b])
-        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs))
+        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs, faint=faints[b]))
     return out
 
 
@@ -132,9 +147,10 @@ def absent_message(
     """What ``parsed`` names that the detections in ``scores`` do not show, as one line, or
     ``None``. Checked: a bottle at all; a bowl of the named colour (hue of the detected bowls,
     :mod:`avgcli.grounding.colour`); enough bowls for a position word ("middle" needs three,
-    "left"/"right" two); the named landmark, where the candidate head knows its class.
-    Detections scoring at least ``min_detection`` count (liberal: refusing a valid instruction
-    costs a task)."""
+    "left"/"right" two); the named landmark, where the candidate head knows its class, judged
+    on the faint detections where ``scores`` has them (none of the class at even
+    :data:`FAINT`). Bottles and bowls count from ``min_detection`` (liberal: refusing a valid
+    instruction costs a task)."""
     from avgcli.grounding.colour import box_hue, fits
 
     seen = scores.det_scores >= min_detection
@@ -158,8 +174,14 @@ def absent_message(
             need = 3 if word == "middle" else 2
             if len(bowls) < need:
                 return f"I see no {word} bowl ({len(bowls)} bowl{'s' * (len(bowls) != 1)} seen)"
-    if parsed.landmark is not None and parsed.landmark in classes and not found(parsed.landmark):
-        return f"I see no {parsed.landmark}"
+    lm = parsed.landmark
+    if lm is not None and lm in classes:
+        if scores.faint is not None:
+            there = bool((scores.faint[2] == classes.index(lm)).any())
+        else:
+            there = bool(found(lm))
+        if not there:
+            return f"I see no {lm}"
     return None
 
 
@@ -231,7 +253,7 @@ class Grounder:
         self._check(rgb, depth)
         parsed = parse_instruction(text, self.manifest)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        scores = score_scenes(self.net, self.vocab, img, [[text]])[0]
+        scores = score_scenes(self.net, self.vocab, img, [[text]], faint=True)[0]
         probs = scores.probs[0]
         cands, dest = select(
             scores,
