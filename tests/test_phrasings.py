@@ -463,3 +463,14 @@ def test_eval_offline_phrasings_refuses_audio_only(toy: Path) -> None:
         app, ["eval-offline", "-d", str(toy), "--audio-only", "--phrasings", str(HELDOUT)]
     )
     assert res.exit_code == 2 and "--audio-only" in res.output
+
+
+def test_templates_file_is_the_manifest_templates() -> None:
+    """datasets/phrasings/templates.tsv: the manifest's templates in phrasings-file slots."""
+    ph = load_phrasings(HELDOUT.parent / "templates.tsv")
+    want = [
+        (t.type, t.text.replace("{dest}", "{bowl}").replace("{obj1}", "{landmark}")
+         .replace("{obj2}", "{obj}"))
+        for t in M.instructions.templates
+    ]  # fmt: skip
+    assert [(p.type, p.template) for p in ph] == want
