@@ -474,3 +474,14 @@ def test_templates_file_is_the_manifest_templates() -> None:
         for t in M.instructions.templates
     ]  # fmt: skip
     assert [(p.type, p.template) for p in ph] == want
+
+
+def test_cli_refusal_is_one_line_and_exit_2(paper_ds: Dataset) -> None:
+    from avgcli.cli.main import app
+
+    for text in ("Find the bottle with the sugar, put it in the left bowl",
+                 "Find the bottle with the hawthorn"):  # fmt: skip
+        res = runner.invoke(app, ["run-task", text, "-d", str(paper_ds.root)])
+        assert res.exit_code == 2, res.output
+        assert len(res.output.strip().splitlines()) == 1, res.output
+        assert not (paper_ds.root / "traces").exists()  # nothing ran, no trace
