@@ -59,6 +59,8 @@ def parse(text: str) -> tuple[Any, ...]:
          ("existence", "oyster", "middle", None, None)),
         ("Check all the bottles and put the one with pills in the red bowl",
          ("existence", "pill", "red", None, None)),
+        ("Put the bottle with the red dates in the green one",
+         ("existence", "red_dates", "green", None, None)),
         ("Put every bottle of red dates into the bowl on the left, thanks",
          ("classification", "red_dates", "left", None, None)),
         ("My tablets: find them and put them in your green bowl",

@@ -16,7 +16,8 @@ instruction the relation and its landmark. Words it does not know are ignored ("
    phrase forms ("nothing in it", "empty bottles"), outside the relation.
 4. **Bowl.** A position or colour word just before "bowl" ("the left bowl", "the left-hand
    bowl", "the leftmost bowl") or just after it ("the bowl on the left", "the bowl that is
-   green"); "centre"/"center"/"central" mean "middle".
+   green"); without the word "bowl", "in/into/to the <word> one"; "centre", "center" and
+   "central" mean "middle".
 5. **Type** (no relation): a singular quantifier ("one of", "whichever", "which of",
    "either", "a single", "just one", "the one") -> ``existence``; else a universal one
    ("all", "every", "each", "both") -> ``classification``; else a plural pronoun ("them",
@@ -252,6 +253,12 @@ def _bowl_word(tokens: list[str], lex: _Lexicon) -> tuple[str | None, str | None
                 return word, kd, None
             if tokens[k] not in ("on", "in", "at", "to", "the", "that", "which", "is", "s"):
                 break
+    if "bowl" not in tokens and "bowls" not in tokens:  # "put it in the left one"
+        for k in range(len(tokens) - 3):
+            if tokens[k] in ("in", "into", "to") and tokens[k + 1] == "the":
+                word, kd = kind(tokens[k + 2])
+                if word is not None and tokens[k + 3] == "one":
+                    return word, kd, None
     return None, None, unknown
 
 
