@@ -94,6 +94,14 @@ def command(
             "(default: one derived from the data set's seed, in DATASET/bench/).",
         ),
     ] = None,
+    phrasings: Annotated[
+        Path | None,
+        typer.Option(
+            "--phrasings",
+            help="Re-word the test instructions with the phrasings in this file "
+            "(TYPE<TAB>TEMPLATE a line; docs/grounding.md).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -131,6 +139,7 @@ def command(
             bench=bench,
             bench_scale=bench_scale,
             bench_seed=bench_seed,
+            phrasings=phrasings,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):
             fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)

@@ -153,6 +153,14 @@ def command(
     trace: Annotated[
         Path | None, typer.Option("--trace", help="Trace folder (default: dataset/traces/...).")
     ] = None,
+    phrasings: Annotated[
+        Path | None,
+        typer.Option(
+            "--phrasings",
+            help="With --episodes: word each drawn instruction with a phrasing from this file "
+            "(TYPE<TAB>TEMPLATE a line; docs/grounding.md).",
+        ),
+    ] = None,
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     seed: SeedOpt = None,
@@ -184,6 +192,7 @@ def command(
             threshold=threshold,
             trace_dir=trace,
             paper_model=paper_model,
+            phrasings=phrasings,
         )
         with recording("avg run-task", rrd, view, view_web, blueprint="run") as session:
             if session is not None:
@@ -191,6 +200,10 @@ def command(
 
                 cfg.observer = RunRecorder(session.rec, session.rr)
             result = run_task(cfg, on_step=lambda line: console.print(line, markup=False))
+        if result.phrasings is not None and not json_:
+            p = result.phrasings
+            acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"
+            out.print(f"phrasings {p['file']}: {p['n']} instructions, parse accuracy {acc}")
         if not json_:
             out.print(_table(result))
             if scene in (1, 2) or episodes is None:
@@ -200,16 +213,22 @@ def command(
             path = add_to_report(report, result, scene)
             console.print(f"report: {path}")
         if json_:
+            extra: dict[str, object] = {}
+            if result.phrasings is not None:
+                extra["phrasings"] = result.phrasings
+            if result.notices:
+                extra["notices"] = result.notices
             if compare:
                 print_json(
                     {
                         "compare": [r.to_json(result.trace) for r in result.reports],
                         "ours_minus_paper": result.ours_minus_paper(),
                         "trace": result.trace,
+                        **extra,
                     }
                 )
             else:
-                print_json(result.reports[0].to_json(result.trace))
+                print_json({**result.reports[0].to_json(result.trace), **extra})
         if result.error:
             console.print(
                 f"[bold red]error:[/] {result.error}; the world was made safe, "

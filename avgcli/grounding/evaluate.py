@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from avgcli.annotations.cocoeval import coco_map
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
 from avgcli.grounding.infer import SceneScores, score_scenes, select
 from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import parse_instruction
+from avgcli.grounding.parse import InstructionRefused, parse_instruction
 from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
@@ -66,6 +67,7 @@ def evaluate_split(
     keep_examples: int = 0,
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
     observer: Any = None,
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
 
@@ -73,6 +75,8 @@ def evaluate_split(
     ``(the scene's SceneScores, the expression's index in it)``, for Table III to reuse.
     ``observer.on_instruction(scenes, s, instr, i, scores, cands, dest, correct)``, if given,
     sees every instruction as it is scored (``eval-offline --rrd``).
+    ``rewrite``: re-words the instructions (``--phrasings``, :func:`load_instructions`); a
+    sentence the parse refuses counts as a miss (the robot would not start on it).
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]), and
@@ -80,25 +84,28 @@ def evaluate_split(
     """
     classes = net.cfg.classes
     scenes = load_scenes(ds, (split,), classes)
-    instr = load_instructions(ds, scenes)
+    instr = load_instructions(ds, scenes, rewrite)
     per_scene: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(instr.scene.tolist()):
         per_scene[s].append(i)
     dets: list[SceneScores] = []
     ok = np.zeros(len(instr.texts), bool)
     picked: dict[int, tuple[list[int], int | None]] = {}
-    parsed = [parse_instruction(t, ds.manifest) for t in instr.texts]
+    parsed = [_parse_or_none(t, ds) for t in instr.texts]
     S = len(scenes.scene_ids)
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
         texts = [[instr.texts[i] for i in per_scene[s]] for s in idx]
-        out = score_scenes(net, vocab, scenes.images[idx], texts)
+        out = score_scenes(net, vocab, scenes.images[idx], texts, faint=scored is not None)
         for s, sc in zip(idx, out, strict=True):
             dets.append(sc)
             for j, i in enumerate(per_scene[s]):
                 p = parsed[i]
                 if scored is not None:
                     scored[(scenes.scene_ids[s], instr.texts[i])] = (sc, j)
+                if p is None:  # refused: nothing grounded, a miss
+                    picked[i] = ([], None)
+                    continue
                 cands, dest = select(
                     sc, sc.probs[j], classes, p.destination is not None, p.relation is not None
                 )
@@ -144,6 +151,13 @@ def evaluate_split(
     if keep_examples:
         result["examples"] = _examples(scenes, instr, dets, picked, ok, keep_examples, classes)
     return result
+
+
+def _parse_or_none(text: str, ds: Dataset) -> Any:
+    try:
+        return parse_instruction(text, ds.manifest)
+    except InstructionRefused:
+        return None
 
 
 def _examples(
@@ -243,6 +257,7 @@ def evaluate_grounding(
     report: Any = None,
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
     observer: Any = None,
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
@@ -257,7 +272,8 @@ def evaluate_grounding(
     net, vocab = load_model(Path(model_dir))
     keep = 2 if report is not None else 0
     result = evaluate_split(
-        ds, net, vocab, "test", keep_examples=keep, scored=scored, observer=observer
+        ds, net, vocab, "test", keep_examples=keep, scored=scored, observer=observer,
+        rewrite=rewrite,
     )
     if report is not None:
         folder = Path(report) if isinstance(report, str | Path) else Path(report.folder)

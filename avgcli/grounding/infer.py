@@ -22,7 +22,7 @@ from avgcli.errors import UsageError
 from avgcli.grounding.data import encode_texts, to_float
 from avgcli.grounding.head import detect
 from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import ParsedInstruction, parse_instruction
+from avgcli.grounding.parse import ParsedInstruction, bowl_colours, parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.schema import Manifest
 
@@ -50,12 +50,15 @@ class GroundedObject:
 class Grounding:
     """``detections``: every box of the candidate head that took part (detection score at
     least ``min_detection``), as ``{"cls", "box", "score", "target", "destination"}`` with
-    the box in pixels and the scores in [0, 1]."""
+    the box in pixels and the scores in [0, 1]. ``absent``: one line saying what the sentence
+    names that the image does not show ("I see no purple bowl"); the closed loop then refuses
+    before the arm moves."""
 
     parsed: ParsedInstruction
     candidates: list[GroundedObject]
     destination: GroundedObject | None
     detections: list[dict[str, object]] = field(default_factory=list)
+    absent: str | None = None
 
 
 @dataclass
@@ -67,15 +70,30 @@ class SceneScores:
     classes: torch.Tensor  # (N,)
     probs: list[torch.Tensor]  # per expression (N, 2): [target, destination]
     attention: list[torch.Tensor] | None = None  # per expression (N, heads, h, w), or None
+    # faint detections (score >= FAINT) as (boxes, scores, classes), when asked for: what
+    # "I see no banana" is judged on (a landmark under a bottle is often detected faintly)
+    faint: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+
+#: Lowest detection score that still counts as "something like a <landmark> is there". On the
+#: test scenes of a weakly trained model (mAP@0.5 0.29), 1.2 % of the present landmarks had no
+#: detection this strong, and 51 % of the absent ones had none (docs/grounding.md).
+FAINT = 0.01
 
 
 @torch.no_grad()
 def score_scenes(
-    net: GroundingNet, vocab: Vocab, images: torch.Tensor, texts: list[list[str]]
+    net: GroundingNet,
+    vocab: Vocab,
+    images: torch.Tensor,
+    texts: list[list[str]],
+    faint: bool = False,
 ) -> list[SceneScores]:
-    """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``."""
+    """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``;
+    ``faint``: also keep the detections scoring at least :data:`FAINT`."""
     vis = net.visual(to_float(images))
     dets = detect(net.head, vis.raw)
+    faints = detect(net.head, vis.raw, score_threshold=FAINT) if faint else [None] * len(dets)
     n_max = max(1, max(len(d[0]) for d in dets))
     B = len(images)
     boxes = torch.zeros(B, n_max, 4)
@@ -101,7 +119,11 @@ def score_scenes(
             heads = beta.shape[2]
             att = [beta[k + j, :n].reshape(n, heads, h, w) for j in range(len(texts[b]))]
         k += len(texts[b])
-        out.append(SceneScores(boxes=bx, det_scores=sc, classes=cl, probs=probs, attention=att))
+        out.append(
+            SceneScores(
+                boxes=bx, det_scores=sc, classes=cl, probs=probs, attention=att, faint=faints[b]
+            )
+        )
     return out
 
 
@@ -134,6 +156,55 @@ def select(
         if bowls:
             dest = max(bowls, key=lambda i: float(probs[i, 1]))
     return cands, dest
+
+
+def absent_message(
+    rgb: np.ndarray,
+    scores: SceneScores,
+    classes: list[str],
+    parsed: ParsedInstruction,
+    colours: list[str],
+    min_detection: float = 0.25,
+) -> str | None:
+    """What ``parsed`` names that the detections in ``scores`` do not show, as one line, or
+    ``None``. Checked: a bottle at all; a bowl of the named colour (hue of the detected bowls,
+    :mod:`avgcli.grounding.colour`); enough bowls for a position word ("middle" needs three,
+    "left"/"right" two); the named landmark, where the candidate head knows its class, judged
+    on the faint detections where ``scores`` has them (none of the class at even
+    :data:`FAINT`). Bottles and bowls count from ``min_detection`` (liberal: refusing a valid
+    instruction costs a task)."""
+    from avgcli.grounding.colour import box_hue, fits
+
+    seen = scores.det_scores >= min_detection
+
+    def found(cls: str) -> list[int]:
+        if cls not in classes:
+            return []
+        return ((scores.classes == classes.index(cls)) & seen).nonzero().flatten().tolist()
+
+    if not found("bottle"):
+        return "I see no bottle on the table"
+    if parsed.destination is not None:
+        bowls = found("bowl")
+        word = parsed.destination
+        if parsed.destination_kind == "colour":
+            boxes = [scores.boxes[i].tolist() for i in bowls]
+            hues = [box_hue(rgb, (b[0], b[1], b[2], b[3])) for b in boxes]
+            if not any(fits(h, word, colours) for h in hues):
+                return f"I see no {word} bowl"
+        elif parsed.destination_kind == "position":
+            need = 3 if word == "middle" else 2
+            if len(bowls) < need:
+                return f"I see no {word} bowl ({len(bowls)} bowl{'s' * (len(bowls) != 1)} seen)"
+    lm = parsed.landmark
+    if lm is not None and lm in classes:
+        if scores.faint is not None:
+            there = bool((scores.faint[2] == classes.index(lm)).any())
+        else:
+            there = bool(found(lm))
+        if not there:
+            return f"I see no {lm}"
+    return None
 
 
 class Grounder:
@@ -210,8 +281,8 @@ class Grounder:
         self._check(rgb, depth)
         parsed = parse_instruction(text, self.manifest)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        scores = score_scenes(self.net, self.vocab, img, [[text]])[0]
-        return self.from_scores(scores, 0, parsed, depth)
+        scores = score_scenes(self.net, self.vocab, img, [[text]], faint=True)[0]
+        return self.from_scores(scores, 0, parsed, depth, rgb)
 
     def from_scores(
         self,
@@ -219,9 +290,12 @@ class Grounder:
         j: int,
         parsed: ParsedInstruction,
         depth: np.ndarray | None,
+        rgb: np.ndarray | None = None,
     ) -> Grounding:
         """The grounding of expression ``j`` of a scene scored already (:func:`score_scenes`),
-        so that a split scored in batches is not scored again per instruction."""
+        so that a split scored in batches is not scored again per instruction. With ``rgb``
+        (the scene's image, for the bowl colours) it also says what the sentence names that
+        the scene does not show (:func:`absent_message`)."""
         probs = scores.probs[j]
         cands, dest = select(
             scores,
@@ -230,9 +304,11 @@ class Grounder:
             wants_destination=parsed.destination is not None,
             single=parsed.relation is not None,
         )
-        att = scores.attention[0] if scores.attention is not None else None
+        att = scores.attention[j] if scores.attention is not None else None
         classes = self.net.cfg.classes
         sure = (scores.det_scores >= MIN_DETECTION).nonzero().flatten().tolist()
+        colours = bowl_colours(self.manifest)
+        absent = None if rgb is None else absent_message(rgb, scores, classes, parsed, colours)
         return Grounding(
             parsed=parsed,
             candidates=[self._object(scores, i, float(probs[i, 0]), depth, att) for i in cands],
@@ -249,4 +325,5 @@ class Grounder:
                 }
                 for i in sure
             ],
+            absent=absent,
         )

@@ -47,6 +47,7 @@ class EvalOfflineConfig:
     bench: bool = False  # also evaluate on the bench set (avgcli.pipeline.bench)
     bench_scale: int = 10  # the bench set is this many times the test split
     bench_seed: int | None = None  # another bench set from this seed (DATASET/bench-seedN)
+    phrasings: Path | None = None  # re-word the test instructions with this file's phrasings
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -70,6 +71,13 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         from avgcli.pipeline.bench import check_bench
 
         check_bench(ds, cfg.bench_scale, cfg.bench_seed)
+    rewrite = None
+    if cfg.phrasings is not None:
+        from avgcli.grounding.phrasings import Rephraser
+
+        if cfg.audio_only:
+            raise UsageError("--phrasings re-words instructions; it does not go with --audio-only")
+        rewrite = Rephraser.load(cfg.phrasings, ds.manifest)
     report_dir = cfg.report or ds.root / "reports" / "eval-offline"
     out: dict[str, Any] = {}
     md: list[str] = []
@@ -97,12 +105,16 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
 
         g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
         rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
-        grounding = evaluate_grounding(ds, g_dir, rep, scored=scored, observer=cfg.observer)
+        grounding = evaluate_grounding(
+            ds, g_dir, rep, scored=scored, observer=cfg.observer, rewrite=rewrite
+        )
         rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
     if want_table3 and cfg.compare:
-        out["table3_compare"] = _table3_compare(cfg, ds, report_dir, md, progress, scored)
+        out["table3_compare"] = _table3_compare(
+            cfg, ds, report_dir, md, progress, scored if rewrite is None else {}, rewrite
+        )
     elif want_table3:
         from avgcli.pipeline.eval_audio import resolve_model
         from avgcli.pipeline.eval_system import Table3Config, run_table3, table3_markdown
@@ -115,7 +127,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 audio_model=audio_dir,
                 grounding_model=cfg.grounding_model,
                 limit=cfg.limit,
-                scored=scored or None,
+                # re-worded instructions are grounded again (their texts are drawn anew)
+                scored=scored if scored and rewrite is None else None,
+                rewrite=rewrite,
             ),
             progress=progress,
         )
@@ -132,6 +146,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         md.append("Table III: the audio-visual system (offline, test split)\n\n" + table)
     if cfg.bench:
         out["bench"] = _bench(cfg, ds, report_dir, md, progress)
+    if rewrite is not None:
+        out["phrasings"] = rewrite.summary()
+        md.append(_phrasings_markdown(out["phrasings"]))
     out["report_dir"] = str(report_dir)
     out["markdown"] = "\n\n".join(md)
     _check_keys(out)
@@ -193,6 +210,7 @@ def _table3_compare(
     md: list[str],
     progress: Progress | None,
     scored: dict[tuple[str, str], Any],
+    rewrite: Any = None,
 ) -> dict[str, Any]:
     """Table III for the paper's system and ours, one report section and one table."""
     from avgcli.pipeline.eval_system import (
@@ -210,6 +228,7 @@ def _table3_compare(
             limit=cfg.limit,
             paper_model=cfg.paper_model,
             scored=scored or None,
+            rewrite=rewrite,
         ),
         progress=progress,
     )
@@ -252,6 +271,14 @@ def _grounding_markdown(g: dict[str, Any]) -> str:
 
 def _pct(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.1%}"
+
+
+def _phrasings_markdown(p: dict[str, Any]) -> str:
+    acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"
+    return (
+        f"Phrasings {p['file']}: the test instructions re-worded ({p['n']}); parse accuracy "
+        f"{acc}. TRA and Table III above are on these sentences."
+    )
 
 
 def _check_keys(out: dict[str, Any]) -> None:

@@ -27,6 +27,7 @@ import numpy as np
 from avgcli.drivers.base import ActionSpec
 from avgcli.drivers.replay import ReplayDriver
 from avgcli.errors import UsageError
+from avgcli.grounding.parse import InstructionRefused
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
@@ -54,6 +55,8 @@ class Table3Config:
     paper_model: str | Path | None = None  # --compare: the paper system's model
     clip_split: str = "test"  # the audio table split clips are drawn from ("all": the bench)
     model_dataset: Path | None = None  # whose models and val split to use (default: dataset)
+    # row -> the sentence to use instead (``--phrasings``; None leaves the instruction out)
+    rewrite: Callable[[dict[str, Any]], str | None] | None = None
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -121,6 +124,9 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
 def _test_instructions(cfg: Table3Config, ds: Dataset) -> list[dict[str, Any]]:
     m = ds.manifest
     instr = [r for r in read_table(ds, "instructions").to_pylist() if r["split"] == "test"]
+    if cfg.rewrite is not None:
+        worded = [(r, cfg.rewrite(r)) for r in instr]
+        instr = [{**r, "text": t} for r, t in worded if t]
     if cfg.scene is not None:
         if cfg.scene not in {s.id for s in m.scene_types}:
             raise UsageError(f"--scene {cfg.scene}: no such scene type in the manifest")
@@ -196,11 +202,20 @@ def _evaluate(
             ep_seed = stable_seed(seed, "table3", row["instruction_id"])
             truth = truth_from_instruction(row)
             hit = cfg.scored.get((row["scene_id"], row["text"])) if cfg.scored else None
-            if hit is not None:  # scored already by the grounding evaluation: not again
-                parsed = parse_instruction(row["text"], m)
-                grounding = grounder.from_scores(hit[0], hit[1], parsed, depth)
-            else:
-                grounding = grounder.ground(rgb, depth, row["text"])
+            try:
+                if hit is not None:  # scored already by the grounding evaluation: not again
+                    parsed = parse_instruction(row["text"], m)
+                    grounding = grounder.from_scores(hit[0], hit[1], parsed, depth, rgb)
+                else:
+                    grounding = grounder.ground(rgb, depth, row["text"])
+            except InstructionRefused:  # a re-worded sentence the parse refuses: a miss
+                for name in listeners:
+                    st = stats[name][int(row["scene_type"])]
+                    st["tra"].append(0.0)
+                    st["otsr"].append(0.0)
+                    st["actions"].append(0.0)
+                    st["scene"].append(row["scene_id"])
+                continue
             tra = float(grounding_correct(grounding, truth, layout))
             heard: list[dict[tuple[str, str, int], str]] = []
             for name, listener in listeners.items():

@@ -13,6 +13,9 @@ The no-audio baseline hears nothing and chooses uniformly at random: one candida
 existence, a uniformly drawn non-empty subset of the candidates for classification, a coin
 flip for the exploratory answer.
 
+A grounding whose ``absent`` is set (the sentence names a bowl or landmark the image does not
+show: "I see no purple bowl") is refused after the capture, before any motion command.
+
 A driver fault, a timeout or Ctrl-C makes the world safe (a held bottle is put back, the arm
 goes home), is written to the trace, and ends the episode with ``error`` set.
 """
@@ -95,6 +98,7 @@ class EpisodeResult:
     success: bool | None = None
     error: str | None = None
     interrupted: bool = False
+    refused: str | None = None  # "I see no purple bowl": nothing was moved
 
     @property
     def sound_actions(self) -> int:
@@ -157,6 +161,12 @@ def run_episode(
             destination=_obj_json(grounding.destination) if grounding.destination else None,
             detections=getattr(grounding, "detections", None),  # every box, for the viewer
         )
+    absent = getattr(grounding, "absent", None)
+    if absent:  # the sentence names what the table does not show: refuse before moving
+        result.refused = absent
+        if trace is not None:
+            trace.step("refused", message=absent)
+        return result
     try:
         _execute(driver, grounding, listener, actions, rng, trace, layout, result)
     except (DriverError, KeyboardInterrupt) as e:
