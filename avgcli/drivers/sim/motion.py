@@ -213,6 +213,32 @@ def _velocity(
     return omega, starts, ends
 
 
+def strokes_of(omega: np.ndarray, rest: float = 1e-3) -> tuple[list[int], list[int]]:
+    """Strokes of a velocity trace: first and last sample of every run of one sign.
+
+    Parameters
+    ----------
+    omega : np.ndarray [shape=(n,)]
+        Signed angular velocity, rad/s.
+    rest : float
+        Speeds at or below this are at rest, rad/s.
+    """
+    sign = np.sign(np.where(np.abs(omega) > rest, omega, 0.0))
+    starts: list[int] = []
+    ends: list[int] = []
+    prev = 0.0
+    for i, s in enumerate(sign):
+        if s != prev:
+            if prev != 0.0:
+                ends.append(i - 1)
+            if s != 0.0:
+                starts.append(i)
+            prev = s
+    if prev != 0.0:
+        ends.append(len(sign) - 1)
+    return starts, ends
+
+
 def motion_profile(
     action: str,
     duration_s: float,
@@ -222,6 +248,7 @@ def motion_profile(
     rng: np.random.Generator,
     *,
     timing_jitter: float = 0.06,
+    omega: np.ndarray | None = None,
 ) -> MotionProfile:
     """The wrist motion of one take and the excitation it gives the bottle's contents.
 
@@ -243,6 +270,10 @@ def motion_profile(
     timing_jitter : float >= 0
         Relative standard deviation of stroke travel and dwell (velocity and acceleration
         vary by a fifth of it); 0 gives the nominal strokes.
+    omega : np.ndarray [shape=(round(duration_s * sample_rate),)] or None
+        An executed signed wrist angular velocity, rad/s, on the clip's samples (a robot's
+        reported joint speed, resampled): used instead of the drawn strokes, which are then
+        the runs of one sign (:func:`strokes_of`). None draws them (the simulator).
 
     Returns
     -------
@@ -261,9 +292,15 @@ def motion_profile(
     fs = int(sample_rate)
     n = round(duration_s * fs)
     jitter = float(timing_jitter)
-    omega, starts, ends = _velocity(
-        n, fs, angular_velocity, angular_acceleration, KINEMATICS[action], rng, jitter
-    )
+    if omega is None:
+        omega, starts, ends = _velocity(
+            n, fs, angular_velocity, angular_acceleration, KINEMATICS[action], rng, jitter
+        )
+    else:
+        omega = np.asarray(omega, dtype=np.float64)
+        if omega.shape != (n,):
+            raise ValueError(f"omega has shape {omega.shape}; expected ({n},)")
+        starts, ends = strokes_of(omega)
     f32 = np.float32
     omega = omega.astype(f32)
     alpha = np.zeros_like(omega)  # backward difference, rad/s^2

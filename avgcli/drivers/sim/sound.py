@@ -824,6 +824,7 @@ def synthesize_take(
     preset: SoundPreset | str = "lab",
     rng: np.random.Generator,
     bottle_seed: int | None = None,
+    wrist_omega: np.ndarray | None = None,
 ) -> np.ndarray:
     """Synthesize the microphone recording of one take: a bottle moved by one action.
 
@@ -853,6 +854,9 @@ def synthesize_take(
         detune, grip, where it sits in the hand), shared by every action performed on it.
         None derives it from ``(content, fill)`` (:func:`bottle_state_seed`), so the four
         actions on one bottle agree without the caller doing anything.
+    wrist_omega : np.ndarray [shape=(round(duration_s * sample_rate),)] or None
+        The wrist's executed signed angular velocity on the clip's samples, rad/s (the
+        ``ur`` twin passes what its arm really did); None draws the strokes.
 
     Returns
     -------
@@ -869,7 +873,7 @@ def synthesize_take(
     parts = synthesize_parts(
         content, action, fill, duration_s=duration_s, sample_rate=sample_rate,
         angular_velocity=angular_velocity, angular_acceleration=angular_acceleration,
-        preset=preset, rng=rng, bottle_seed=bottle_seed,
+        preset=preset, rng=rng, bottle_seed=bottle_seed, wrist_omega=wrist_omega,
     )
     y = parts.contents if parts.noise is None else parts.contents + parts.noise
     # 6. Fixed recording gain with the take's jitter; the mic's own noise; peak safety.
@@ -910,6 +914,7 @@ def synthesize_parts(
     preset: SoundPreset | str = "lab",
     rng: np.random.Generator,
     bottle_seed: int | None = None,
+    wrist_omega: np.ndarray | None = None,
 ) -> TakeParts:
     """Steps 1-5 of :func:`synthesize_take` (same parameters, same draws from ``rng``), with the
     contents and the ego-noise kept apart: for measuring how far a content rises above the
@@ -933,7 +938,7 @@ def synthesize_parts(
     variation = draw_variation(model, preset, np.random.default_rng(seed), rng)
     profile = motion_profile(
         action, duration_s, angular_velocity, angular_acceleration, fs, rng,
-        timing_jitter=preset.timing_jitter,
+        timing_jitter=preset.timing_jitter, omega=wrist_omega,
     )
     # 3. The contents' sound, 4. through the microphone.
     x = content_sound(model, profile, fill, variation, preset, rng)

@@ -1,0 +1,389 @@
+"""The arm part of the ``ur`` driver: one motion loop over a real (RTDE) or a twin controller.
+
+:class:`Arm` holds the loop that every motion goes through, twin or real: send a planned
+joint move asynchronously, poll the controller's state at its output rate, halt (``stopJ``)
+and raise :class:`DriverError` on a protective or emergency stop or a lost connection, and
+:class:`DriverTimeout` when the move does not end in time. Its backends supply five
+primitives (send, read, halt, clock, sleep):
+
+* :class:`RtdeArm`: ur-rtde's ``RTDEControlInterface`` / ``RTDEReceiveInterface``
+  (imported lazily; the factories can be injected for tests).
+* :class:`TwinArm`: a kinematic twin that executes the synchronised trapezoidal move of
+  :mod:`avgcli.drivers.ur.limits` on a virtual clock and reports what the RTDE receive
+  interface reports (q, qd, TCP pose, protective / emergency stop, robot and safety mode).
+"""
+
+from __future__ import annotations
+
+import abc
+import concurrent.futures
+import math
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from avgcli.drivers.base import DriverError, DriverTimeout
+from avgcli.drivers.ur.faults import FaultPlan
+from avgcli.drivers.ur.kinematics import URModel, forward, pose_to_vector
+from avgcli.drivers.ur.limits import JointMotion
+
+RTDE_PORT = 30004
+ROBOT_MODE_RUNNING = 7
+SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_EMERGENCY = 1, 3, 7
+#: Tolerances for "the move ended": joints within this of the target, rad, speeds below, rad/s.
+AT_TARGET_RAD = 2e-3
+AT_REST_RAD_S = 2e-2
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """What the controller reports at one instant (the RTDE receive interface's fields).
+
+    Attributes:
+        t: s on the arm's clock (monotonic; the twin's virtual clock).
+        q: ``(6,)`` actual joints, rad. qd: ``(6,)`` actual joint speeds, rad/s.
+        tcp: ``(6,)`` actual TCP pose ``[x, y, z, rx, ry, rz]``, metres and rad.
+        protective_stop, emergency_stop: safety state. robot_mode: 7 = running.
+        safety_mode: 1 normal, 3 protective stop, 7 emergency stop.
+    """
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    tcp: np.ndarray
+    protective_stop: bool = False
+    emergency_stop: bool = False
+    robot_mode: int = ROBOT_MODE_RUNNING
+    safety_mode: int = SAFETY_NORMAL
+
+
+class Arm(abc.ABC):
+    """The motion loop; subclasses provide the primitives. ``rate_hz`` is the state rate."""
+
+    kind = "arm"
+    rate_hz: float = 125.0
+    address = "twin"
+
+    def connect(self, timeout: float) -> None:  # noqa: B027 - optional for a backend
+        """Open the connection (at most ``timeout`` s)."""
+
+    def disconnect(self) -> None:  # noqa: B027
+        """Stop and release; must not raise."""
+
+    @abc.abstractmethod
+    def read(self) -> ArmState:
+        """The controller's state now."""
+
+    @abc.abstractmethod
+    def _send(self, motion: JointMotion) -> None:
+        """Start ``motion`` asynchronously."""
+
+    @abc.abstractmethod
+    def _halt(self, deceleration: float) -> None:
+        """Stop any motion now (``stopJ``)."""
+
+    @abc.abstractmethod
+    def _running(self) -> bool:
+        """Whether the controller still executes the last move."""
+
+    @abc.abstractmethod
+    def now(self) -> float:
+        """s on the arm's clock."""
+
+    @abc.abstractmethod
+    def sleep(self, dt: float) -> None:
+        """Wait ``dt`` s on the arm's clock."""
+
+    # -- the loop ---------------------------------------------------------------------------
+    def halt(self, deceleration: float = 4.0) -> None:
+        """Best-effort stop (never raises)."""
+        try:
+            self._halt(deceleration)
+        except Exception:  # the connection may be gone; nothing more can be done here
+            pass
+
+    def execute(self, motion: JointMotion, *, margin_s: float = 2.0) -> list[ArmState]:
+        """Run ``motion`` to its end and return every state read while it ran.
+
+        Raises:
+            DriverError: protective / emergency stop, or the connection was lost (the arm is
+                halted first).
+            DriverTimeout: the move did not end within its duration + ``margin_s``.
+        """
+        what = motion.what or "motion"
+        states: list[ArmState] = []
+        try:
+            self._send(motion)
+            t0 = self.now()
+            period = 1.0 / self.rate_hz
+            deadline = t0 + motion.duration + margin_s
+            while True:
+                st = self.read()
+                states.append(st)
+                if st.emergency_stop or st.protective_stop:
+                    self.halt()
+                    stop = "emergency stop" if st.emergency_stop else "protective stop"
+                    raise DriverError(
+                        f"ur: {stop} during {what}; the arm is halted (clear it on the pendant)"
+                    )
+                done = (
+                    self.now() - t0 >= motion.duration - 1e-9
+                    and not self._running()
+                    and float(np.max(np.abs(st.q - motion.target))) < AT_TARGET_RAD
+                    and float(np.max(np.abs(st.qd))) < AT_REST_RAD_S
+                )
+                if done:
+                    return states
+                if self.now() > deadline:
+                    self.halt()
+                    raise DriverTimeout(
+                        f"ur: {what} did not finish within {motion.duration + margin_s:.1f} s; "
+                        "the arm is halted"
+                    )
+                self.sleep(period)
+        except (RuntimeError, OSError) as e:  # ur-rtde: RuntimeError; sockets: OSError
+            self.halt()
+            raise DriverError(
+                f"ur: lost connection to the arm at {self.address} during {what} ({e}); "
+                "the arm is halted"
+            ) from e
+
+
+# -- twin ------------------------------------------------------------------------------------
+class TwinArm(Arm):
+    """A kinematic twin of the controller on a virtual clock.
+
+    ``moveJ`` follows the synchronised trapezoid exactly; ``stopJ`` decelerates every joint at
+    the given rate. ``faults`` injects a protective stop or a lost connection halfway through
+    the N-th motion command.
+    """
+
+    kind = "twin"
+
+    def __init__(
+        self,
+        model: URModel,
+        q0: np.ndarray,
+        tool: np.ndarray,
+        faults: FaultPlan | None = None,
+        rate_hz: float | None = None,
+    ) -> None:
+        self.model = model
+        self.tool = tool
+        self.rate_hz = float(rate_hz or model.state_rate_hz)
+        self.faults = faults or FaultPlan()
+        self._t = 0.0
+        self._q = np.asarray(q0, dtype=np.float64).copy()
+        self._qd = np.zeros(6)
+        self._motion: JointMotion | None = None
+        self._m_t0 = 0.0
+        self._fault: str | None = None
+        self._fault_at = math.inf
+        self.protective = False
+        self.connected = False
+        self.sent: list[JointMotion] = []
+
+    def connect(self, timeout: float) -> None:
+        self.connected = True
+
+    def disconnect(self) -> None:
+        self.connected = False
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep(self, dt: float) -> None:
+        self._advance(self._t + max(dt, 0.0))
+
+    def _advance(self, t: float) -> None:
+        if self._motion is not None:
+            if t >= self._fault_at:
+                t = max(self._fault_at, self._t)
+                fault, self._fault, self._fault_at = self._fault, None, math.inf
+                self._update(t)
+                self._t = t
+                if fault == "protective_stop":
+                    self.protective = True
+                    self._motion = None
+                    self._qd = np.zeros(6)
+                    return
+                raise RuntimeError("RTDEReceiveInterface: lost connection to the controller")
+            self._update(t)
+        self._t = t
+
+    def _update(self, t: float) -> None:
+        m = self._motion
+        assert m is not None
+        q, qd = m.sample(np.array([t - self._m_t0]))
+        self._q, self._qd = q[0], qd[0]
+        if t - self._m_t0 >= m.duration:
+            self._q, self._qd, self._motion = m.target.copy(), np.zeros(6), None
+
+    def read(self) -> ArmState:
+        if not self.connected:
+            raise RuntimeError("RTDEReceiveInterface: not connected")
+        tcp = pose_to_vector(forward(self.model, self._q, self.tool))
+        return ArmState(
+            self._t,
+            self._q.copy(),
+            self._qd.copy(),
+            tcp,
+            protective_stop=self.protective,
+            safety_mode=SAFETY_PROTECTIVE_STOP if self.protective else SAFETY_NORMAL,
+        )
+
+    def _send(self, motion: JointMotion) -> None:
+        if not self.connected:
+            raise RuntimeError("RTDEControlInterface: not connected")
+        if self.protective:
+            raise DriverError("ur twin: the arm is protective-stopped; unlock it first")
+        fault = self.faults.on_motion()
+        self.sent.append(motion)
+        self._motion, self._m_t0 = motion, self._t
+        if fault in ("protective_stop", "disconnect"):
+            self._fault, self._fault_at = fault, self._t + 0.5 * motion.duration
+        if motion.duration <= 0:
+            self._motion = None
+
+    def _halt(self, deceleration: float) -> None:
+        self._motion = None
+        self._qd = np.zeros(6)
+
+    def _running(self) -> bool:
+        return self._motion is not None
+
+    def unlock_protective_stop(self) -> None:
+        """The dashboard's ``unlock protective stop`` (rehearsal of a recovery)."""
+        self.protective = False
+
+
+# -- RTDE ------------------------------------------------------------------------------------
+def _missing(lib: str) -> DriverError:
+    return DriverError(
+        f"ur: the {lib} library is not installed; run: pip install -e '.[ur]' "
+        "(or choose the twin: --driver-opt arm=twin)"
+    )
+
+
+def probe_tcp(host: str, port: int, timeout: float) -> None:
+    """Raise :class:`DriverTimeout` / :class:`DriverError` naming ``host:port`` unless a TCP
+    connection opens within ``timeout`` s."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return
+    except TimeoutError as e:
+        raise DriverTimeout(
+            f"ur: no answer from {host}:{port} within {timeout:g} s (is the controller on and "
+            "on this network? check --driver-opt host=)"
+        ) from e
+    except OSError as e:
+        raise DriverError(
+            f"ur: cannot connect to {host}:{port} ({e.strerror or e}); check --driver-opt host= "
+            "and that the controller is in remote control"
+        ) from e
+
+
+class RtdeArm(Arm):
+    """A UR controller over ur-rtde. ``control_factory(host)`` / ``receive_factory(host)``
+    default to ``rtde_control.RTDEControlInterface`` / ``rtde_receive.RTDEReceiveInterface``."""
+
+    kind = "rtde"
+
+    def __init__(
+        self,
+        host: str,
+        model: URModel,
+        control_factory: Callable[[str], Any] | None = None,
+        receive_factory: Callable[[str], Any] | None = None,
+        probe: bool = True,
+    ) -> None:
+        self.host = host
+        self.address = f"{host}:{RTDE_PORT}"
+        self.model = model
+        self.rate_hz = model.state_rate_hz
+        self._control_factory = control_factory
+        self._receive_factory = receive_factory
+        self._probe = probe
+        self.ctl: Any = None
+        self.rcv: Any = None
+
+    def connect(self, timeout: float) -> None:
+        cf, rf = self._control_factory, self._receive_factory
+        if cf is None or rf is None:
+            try:
+                import rtde_control
+                import rtde_receive
+            except ImportError as e:
+                raise _missing("ur-rtde") from e
+            cf = cf or rtde_control.RTDEControlInterface
+            rf = rf or rtde_receive.RTDEReceiveInterface
+        if self._probe:
+            probe_tcp(self.host, RTDE_PORT, timeout)
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        try:
+            fut = pool.submit(lambda: (rf(self.host), cf(self.host)))
+            self.rcv, self.ctl = fut.result(timeout=timeout)
+        except concurrent.futures.TimeoutError as e:
+            raise DriverTimeout(
+                f"ur: the RTDE interfaces at {self.address} did not open within {timeout:g} s"
+            ) from e
+        except RuntimeError as e:
+            raise DriverError(f"ur: cannot open RTDE at {self.address}: {e}") from e
+        finally:
+            pool.shutdown(wait=False)
+
+    def disconnect(self) -> None:
+        for obj, calls in ((self.ctl, ("stopJ", "stopScript", "disconnect")),
+                           (self.rcv, ("disconnect",))):
+            if obj is None:
+                continue
+            for name in calls:
+                try:
+                    fn = getattr(obj, name)
+                    fn(2.0) if name == "stopJ" else fn()
+                except Exception:  # already gone: nothing more to stop
+                    pass
+        self.ctl = self.rcv = None
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, dt: float) -> None:
+        time.sleep(max(dt, 0.0))
+
+    def read(self) -> ArmState:
+        if self.rcv is None:
+            raise RuntimeError("RTDEReceiveInterface: not connected")
+        r = self.rcv
+        return ArmState(
+            self.now(),
+            np.asarray(r.getActualQ(), dtype=np.float64),
+            np.asarray(r.getActualQd(), dtype=np.float64),
+            np.asarray(r.getActualTCPPose(), dtype=np.float64),
+            protective_stop=bool(r.isProtectiveStopped()),
+            emergency_stop=bool(r.isEmergencyStopped()),
+            robot_mode=int(r.getRobotMode()),
+            safety_mode=int(r.getSafetyMode()),
+        )
+
+    def _send(self, motion: JointMotion) -> None:
+        if self.ctl is None:
+            raise RuntimeError("RTDEControlInterface: not connected")
+        ok = self.ctl.moveJ([float(v) for v in motion.target], motion.speed,
+                            motion.acceleration, True)
+        if ok is False:
+            raise DriverError(f"ur: the controller refused {motion.what or 'moveJ'}")
+
+    def _halt(self, deceleration: float) -> None:
+        if self.ctl is not None:
+            self.ctl.stopJ(deceleration)
+
+    def _running(self) -> bool:
+        progress = getattr(self.ctl, "getAsyncOperationProgress", None)
+        if progress is None:
+            return False
+        return int(progress()) >= 0

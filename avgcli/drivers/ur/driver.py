@@ -1,0 +1,523 @@
+"""The ``ur`` driver: a Universal Robots UR5 / UR5e cell (arm, hand, RGB-D camera, microphone).
+
+Parts (each a small interface with a real and a twin backend, see settings.py):
+arm (:mod:`.arm`), hand (:mod:`.hand`), camera (:mod:`.camera`), microphone (:mod:`.mic`).
+``--driver-opt backend=twin`` runs every part on its twin, so the whole driver runs without
+hardware; the twin world is the simulator's (:mod:`.twin`).
+
+Motions (docs/drivers.md has the why):
+
+* pick: tool pointing down over the bottle's top centre (leaning up to 60 degrees towards or
+  away from the base when the upright tool cannot reach), open, approach from
+  ``approach`` above, descend to ``grasp_depth`` below the top, close, lift ``lift`` above.
+* the four actions at the listening pose (tool horizontal, pointing away from the base, the
+  bottle held along the tool axis): roll = wrist 3 (about the bottle's own axis), yaw =
+  wrist 2 (about the vertical), pitch = wrist 1 (end over end), shake = wrist 1 with the
+  short strokes of the simulator's stroke table. Strokes alternate about the pose's joint
+  angle at the manifest's angular velocity and acceleration and fit into its duration.
+* place: tool down ``drop_height`` above the bowl's rim, open, retreat up.
+* put back: to where the bottle was picked, open, retreat. home: the home joints.
+
+Every motion is planned first and checked against the limits (:mod:`.limits`); a plan that
+leaves them is refused before anything moves. Protective / emergency stops and lost
+connections halt the arm and raise :class:`DriverError`; every wait has a timeout.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numpy as np
+
+from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target, now
+from avgcli.drivers.ur import kinematics as kin
+from avgcli.drivers.ur.arm import Arm, ArmState, RtdeArm, TwinArm
+from avgcli.drivers.ur.camera import (
+    CameraPart,
+    K4aCamera,
+    OpenCVCamera,
+    RealsenseCamera,
+    ToolRender,
+    TwinCamera,
+)
+from avgcli.drivers.ur.faults import FaultPlan, parse_faults
+from avgcli.drivers.ur.hand import Hand, ManualHand, RobotiqHand, SerialHand, TwinHand, terminal_ask
+from avgcli.drivers.ur.limits import JointMotion, Limits, plan
+from avgcli.drivers.ur.mic import ExecutedMotion, Mic, SoundDeviceMic, TwinMic, clip_warnings
+from avgcli.drivers.ur.settings import URSettings, parse_settings
+from avgcli.drivers.ur.twin import HeldBottle, TwinWorld
+from avgcli.layout import Layout
+from avgcli.manifest.schema import Camera, SceneType
+from avgcli.seeding import stable_seed
+
+#: Which joint (0-based index into q) performs each action, and its name.
+ACTION_JOINTS: dict[str, int] = {"yaw": 4, "roll": 5, "pitch": 3, "shake": 3}
+JOINT_NAMES = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
+#: Joint configuration the default home / listening poses are solved near (elbow up).
+REFERENCE_Q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+#: Tool lean angles tried for a pick or place, degrees (0 = tool straight down).
+LEANS_DEG = (0.0, -15.0, 15.0, -30.0, 30.0, -45.0, 45.0, -60.0)
+TAIL_S = 0.06  # the last stroke ends this long before the clip does
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _guarded(what: str) -> Callable[[F], F]:
+    """Turn a library's own exception (RuntimeError, OSError) into a DriverError, halting."""
+
+    def deco(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapper(self: URDriver, *a: Any, **kw: Any) -> Any:
+            try:
+                return fn(self, *a, **kw)
+            except (RuntimeError, OSError) as e:
+                self.arm.halt()
+                raise DriverError(f"ur: {what} failed: {type(e).__name__}: {e}") from e
+
+        return wrapper  # type: ignore[return-value]
+
+    return deco
+
+
+def tool_pose(x: float, y: float, z: float, lean_deg: float = 0.0) -> np.ndarray:
+    """TCP pose over ``(x, y, z)`` (m): tool down, its x axis radial, leaned by ``lean_deg``
+    about the tangential axis (negative: the tool points away from the base)."""
+    az = math.atan2(y, x)
+    t = kin.tool_down(x, y, z, yaw=az)
+    axis = np.array([-math.sin(az), math.cos(az), 0.0])
+    t[:3, :3] = kin.rotvec_to_matrix(axis * math.radians(lean_deg)) @ t[:3, :3]
+    return t
+
+
+def listening_pose(x: float = 0.45, y: float = 0.0, z: float = 0.40) -> np.ndarray:
+    """TCP pose with the tool horizontal, pointing along +x (away from the base)."""
+    t = np.eye(4)
+    t[:3, :3] = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+class URDriver(Driver):
+    """Universal Robots cell; see the module docstring and docs/drivers.md."""
+
+    name = "ur"
+    description = "Universal Robots UR5/UR5e over RTDE + hand + RGB-D camera + mic (backend=twin)"
+
+    def __init__(
+        self,
+        options: dict[str, Any] | None = None,
+        *,
+        arm: Arm | None = None,
+        hand: Hand | None = None,
+        camera: CameraPart | None = None,
+        mic: Mic | None = None,
+    ) -> None:
+        super().__init__(options)
+        s = self.settings = parse_settings(self.options)
+        self.kin = kin.MODELS[s.model]
+        self.tool = np.eye(4)
+        self.tool[2, 3] = s.tool_z
+        self.limits = Limits(
+            np.asarray(s.joint_lower), np.asarray(s.joint_upper), tuple(s.workspace),  # type: ignore[arg-type]
+            s.tcp_speed_limit, samples_per_s=self.kin.state_rate_hz,
+        )
+        self.home_q = self._joints(s.home_q, kin.tool_down(0.15, -0.30, 0.35), "home_q")
+        self.listen_q = self._joints(s.listen_q, listening_pose(), "listen_q")
+        self.faults = FaultPlan(parse_faults(s.fault) if s.fault else {})
+        self.world = TwinWorld()
+        self.sample_rate = 16000
+        self.camera = None
+        self.contents = []
+        self.events: list[dict[str, Any]] = []
+        self.ask: Callable[[str, float], str | None] = terminal_ask
+        self._picked: tuple[float, float, float] | None = None
+        self._holding = False
+        self.arm = arm or self._make_arm(s)
+        self.hand = hand or self._make_hand(s)
+        self.cam = camera or self._make_camera(s)
+        self.mic = mic or self._make_mic(s)
+
+    # -- parts --------------------------------------------------------------------------------
+    def _make_arm(self, s: URSettings) -> Arm:
+        if s.part("arm") == "twin":
+            return TwinArm(self.kin, self.home_q, self.tool, self.faults)
+        return RtdeArm(s.host, self.kin)
+
+    def _make_hand(self, s: URSettings) -> Hand:
+        kind = s.part("hand")
+        if kind == "twin":
+            return TwinHand(self.world, lambda: self.tcp_pose()[:3, 3], self.faults)
+        if kind == "robotiq":
+            return RobotiqHand(s.host, s.robotiq_port, s.hand_timeout)
+        if kind == "serial":
+            return SerialHand(s.serial_port, s.serial_baud, s.hand_timeout)
+        return ManualHand(24 * s.hand_timeout, ask=lambda p, t: self.ask(p, t))
+
+    def _make_camera(self, s: URSettings) -> CameraPart:
+        kind = s.part("camera")
+        if kind == "twin":
+            return TwinCamera(self.world, s.render, tcp_pose=self.tcp_pose)
+        if kind == "realsense":
+            return RealsenseCamera(640, 480, s.camera_serial)
+        if kind == "k4a":
+            return K4aCamera(int(s.camera_index) if s.camera_index.isdigit() else 0)
+        idx: int | str = int(s.camera_index) if s.camera_index.isdigit() else s.camera_index
+        return OpenCVCamera(idx, None, s.table_z)
+
+    def _make_mic(self, s: URSettings) -> Mic:
+        if s.part("mic") == "twin":
+            return TwinMic(s.preset)
+        dev: str | int | None = s.mic_device
+        if isinstance(dev, str) and dev.isdigit():
+            dev = int(dev)
+        return SoundDeviceMic(dev, s.mic_channels)
+
+    def _joints(self, given: list[float] | None, pose: np.ndarray, option: str) -> np.ndarray:
+        if given is not None:
+            q = np.asarray(given, dtype=np.float64)
+        else:
+            sols = kin.inverse(self.kin, pose, self.tool)
+            found = kin.nearest_solution(sols, REFERENCE_Q, self.limits.joint_lower,
+                                         self.limits.joint_upper)
+            if found is None:
+                raise ValueError(f"{option}: the default pose is out of reach; set {option}=")
+            q = found
+        try:
+            self.limits.check_joints(q, option)
+        except DriverError as e:
+            raise ValueError(str(e)) from None
+        return q
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def connect(self) -> None:
+        timeout = self.settings.connect_timeout
+        opened: list[Any] = []
+        try:
+            for part in (self.arm, self.hand, self.cam, self.mic):
+                part.connect(timeout)
+                opened.append(part)
+        except BaseException:
+            for part in reversed(opened):
+                part.disconnect()
+            raise
+        super().connect()
+
+    def disconnect(self) -> None:
+        self.arm.halt()
+        for part in (self.mic, self.cam, self.hand, self.arm):
+            try:
+                part.disconnect()
+            except Exception:  # disconnect must never raise
+                pass
+        super().disconnect()
+
+    def configure(self, *, sample_rate: int, camera: Camera | None, contents: list[str]) -> None:
+        super().configure(sample_rate=sample_rate, camera=camera, contents=contents)
+        self.world.camera, self.world.contents = camera, list(contents)
+        if isinstance(self.cam, OpenCVCamera):
+            self.cam.camera = camera
+
+    # -- motion -------------------------------------------------------------------------------
+    def _state(self) -> ArmState:
+        return self.arm.read()
+
+    def _plan(self, start: np.ndarray, target: np.ndarray, what: str,
+              speed: float | None = None, accel: float | None = None) -> JointMotion:
+        s = self.settings
+        m = plan(start, target, speed or s.move_speed, accel or s.move_acceleration, what)
+        self.limits.check(m, self.kin, self.tool)
+        return m
+
+    def _run(self, motions: list[JointMotion]) -> list[ArmState]:
+        """Execute checked motions in order (each starts where the last ended)."""
+        states: list[ArmState] = []
+        for m in motions:
+            event = {"kind": "motion", **m.to_json()}
+            self.events.append(event)
+            if self.settings.dry_run:
+                print(
+                    f"ur plan: {m.what}: q -> {event['target_q']} rad, peak "
+                    f"{max(event['peak_speed'], default=0.0):.2f} rad/s, {m.duration:.2f} s",
+                    file=sys.stderr,
+                )
+            states += self.arm.execute(m)
+        return states
+
+    def _ik(self, pose: np.ndarray, near: np.ndarray) -> np.ndarray | None:
+        return kin.nearest_solution(kin.inverse(self.kin, pose, self.tool), near,
+                                    self.limits.joint_lower, self.limits.joint_upper)
+
+    def _chain(self, poses: list[tuple[str, np.ndarray]]) -> list[JointMotion]:
+        """Plan and check joint moves through TCP poses, from the current joints."""
+        q = self._state().q
+        out = []
+        for what, pose in poses:
+            target = self._ik(pose, q)
+            if target is None:
+                p = pose[:3, 3]
+                raise DriverError(
+                    f"ur: {what} refused: no joint solution reaches the TCP at "
+                    f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m within the joint limits"
+                )
+            out.append(self._plan(q, target, what))
+            q = target
+        return out
+
+    def _chain_leaning(self, xyz: tuple[float, float, float],
+                       heights: list[tuple[str, float]]) -> list[JointMotion]:
+        """``_chain`` through poses at ``heights`` above ``xyz``, with the first lean of
+        :data:`LEANS_DEG` that keeps every limit (the first refusal is reported)."""
+        first: DriverError | None = None
+        x, y, z = xyz
+        for lean in LEANS_DEG:
+            try:
+                return self._chain([(w, tool_pose(x, y, z + h, lean)) for w, h in heights])
+            except DriverError as e:
+                first = first or e
+        assert first is not None
+        raise first
+
+    def move_joints(self, q: np.ndarray, what: str = "move") -> None:
+        """A checked joint move to ``q`` (rad) at the settings' move speed."""
+        self._run([self._plan(self._state().q, np.asarray(q, dtype=np.float64), what)])
+
+    @_guarded("move_tcp")
+    def move_tcp(self, pose: np.ndarray) -> None:
+        """Move the TCP to ``pose`` (4x4 base <- TCP, m): IK nearest the current joints, then a
+        limit-checked joint move. Raises DriverError when out of reach or limits."""
+        self._run(self._chain([("move_tcp", np.asarray(pose, dtype=np.float64))]))
+
+    def tcp_pose(self) -> np.ndarray:
+        """The TCP now: 4x4 base <- TCP, metres (forward kinematics of the reported joints)."""
+        return kin.forward(self.kin, self._state().q, self.tool)
+
+    # -- set-up -------------------------------------------------------------------------------
+    def _is_twin(self, part: str) -> bool:
+        return self.settings.part(part) == "twin"
+
+    def _operator(self, prompt: str, timeout: float = 600.0) -> str:
+        answer = self.ask(prompt, timeout)
+        if answer is None:
+            raise DriverError(f"ur: no answer from the operator within {timeout:g} s")
+        return answer
+
+    @_guarded("hand_over")
+    def hand_over(self, contents: str, fill: float, take: int, seed: int) -> None:
+        self._require()
+        if self._holding:
+            if not self._is_twin("hand"):
+                self._operator(f"Take the {self._describe()} bottle out of the hand, press Enter")
+            self.hand.open()
+            self._holding = False
+        self.move_joints(self.listen_q, "to the hand-over pose")
+        if self._is_twin("hand"):
+            from avgcli.drivers.sim.materials import CONTENTS
+
+            if contents not in CONTENTS:
+                raise DriverError(f"ur twin cannot simulate contents {contents!r}")
+            self.world.pending = HeldBottle(contents, float(fill),
+                                            stable_seed(seed, contents, take))
+        else:
+            self._operator(
+                f"Hand over a bottle of {contents} filled {fill:.0%} (take {take}); "
+                "hold it in the open hand and press Enter"
+            )
+        if not self.hand.close(self.settings.grip_force):
+            raise DriverError(f"ur: the hand did not grasp the {contents} bottle")
+        self._holding = True
+        self._handheld = contents
+
+    def _describe(self) -> str:
+        return getattr(self, "_handheld", "last")
+
+    def new_scene(self, scene_type: SceneType, seed: int) -> None:
+        if self._is_twin("camera"):
+            try:
+                self.world.new_scene(scene_type, seed)
+            except ValueError as e:
+                raise DriverError(f"ur twin: {e}") from e
+            self._picked, self._holding = None, False
+            return
+        if not sys.stdin.isatty():
+            raise DriverError("ur: cannot ask the operator to arrange the table (no terminal)")
+        self._operator(
+            f"Arrange the table as scene type {scene_type.id} says "
+            f"({scene_type.description or scene_type.instruction_type}); press Enter"
+        )
+
+    # -- the action space ---------------------------------------------------------------------
+    def _require(self) -> None:
+        if not self.connected:
+            raise DriverError("ur: not connected; call connect() first")
+
+    @_guarded("capture")
+    def capture(self) -> Frame:
+        self._require()
+        rgb, depth = self.cam.read()
+        layout = None
+        if self._is_twin("camera") and self.world.layout is not None:
+            layout = Layout.from_json(self.world.layout.to_json())
+        return Frame(rgb=rgb, depth=depth, timestamp=now(), layout=layout)
+
+    @_guarded("pick")
+    def pick(self, target: Target) -> None:
+        self._require()
+        if self._holding:
+            raise DriverError("ur: the hand already holds a bottle; place or put it back first")
+        if target.position is None:
+            raise DriverError("ur: pick needs the target's robot-frame position")
+        x, y, z = (float(v) for v in target.position)
+        s = self.settings
+        legs = self._chain_leaning(
+            (x, y, z), [("pick approach", s.approach), ("pick descend", -s.grasp_depth),
+                        ("pick lift", s.lift)]
+        )
+        self.hand.open()
+        self._run(legs[:2])
+        if not self.hand.close(s.grip_force):
+            self.hand.open()
+            self._run([self._plan(self._state().q, legs[0].target, "retreat after a failed grasp")])
+            raise DriverError(f"ur: grasp failed at ({x:.3f}, {y:.3f}, {z:.3f}) m: nothing held")
+        self._holding = True
+        self._picked = (x, y, z)
+        self._run(legs[2:])
+
+    @_guarded("perform")
+    def perform(self, action: ActionSpec) -> Clip:
+        from avgcli.drivers.sim.motion import KINEMATICS
+
+        self._require()
+        if action.name not in ACTION_JOINTS or action.name not in KINEMATICS:
+            raise DriverError(f"ur: no wrist motion for action {action.name!r}")
+        if not self._holding:
+            raise DriverError(f"ur: {action.name} with an empty hand; pick a bottle first")
+        j = ACTION_JOINTS[action.name]
+        stroke = KINEMATICS[action.name].stroke_rad
+        dwell = KINEMATICS[action.name].dwell_s
+        lo, hi = self.listen_q.copy(), self.listen_q.copy()
+        lo[j] -= stroke / 2
+        hi[j] += stroke / 2
+        pre = self._plan(self._state().q, lo, f"{action.name} start pose")
+        # Plan every stroke that fits (and check it) before anything moves.
+        strokes: list[JointMotion] = []
+        t = self.settings.lead_in
+        q = lo
+        while True:
+            nxt = hi if len(strokes) % 2 == 0 else lo
+            m = self._plan(q, nxt, f"{action.name} stroke {len(strokes) + 1}",
+                           action.angular_velocity, action.angular_acceleration)
+            if strokes and t + m.duration > action.duration - TAIL_S:
+                break
+            if t + m.duration > action.duration - TAIL_S:
+                raise DriverError(
+                    f"ur: {action.name} refused: one stroke takes {m.duration:.2f} s, longer "
+                    f"than the action's {action.duration:g} s"
+                )
+            strokes.append(m)
+            t += m.duration + dwell
+            q = nxt
+        self._run([pre])
+        self.mic.start(action.duration, self.sample_rate)
+        started = now()
+        t0 = self.arm.now()
+        states = [self._state()]
+        self.arm.sleep(self.settings.lead_in)
+        for k, m in enumerate(strokes):
+            states += self._run([m])
+            if dwell > 0 and k < len(strokes) - 1:
+                self.arm.sleep(dwell)
+        states.append(self._state())
+        executed = ExecutedMotion(action.name, j, t0, states, action.duration,
+                                  action.angular_velocity, action.angular_acceleration)
+        samples = self.mic.finish(action.duration + 2.0, executed, self.world.held)
+        return Clip(samples=samples, sample_rate=self.sample_rate, action=action.name,
+                    started=started, duration_s=len(samples) / self.sample_rate,
+                    meta=self._clip_meta(executed, samples))
+
+    def _clip_meta(self, ex: ExecutedMotion, samples: np.ndarray) -> dict[str, Any]:
+        t, w = ex.wrist_speed()
+        moving = np.flatnonzero(np.abs(w) > 1e-3)
+        meta: dict[str, Any] = {
+            "joint": JOINT_NAMES[ex.joint],
+            "peak_wrist_velocity": round(float(np.max(np.abs(w))) if w.size else 0.0, 4),
+            "motion_start": round(float(t[moving[0]]), 4) if moving.size else None,
+            "motion_end": round(float(t[moving[-1]]), 4) if moving.size else None,
+            "wrist_speed": [[round(float(a), 4), round(float(b), 4)] for a, b in zip(t, w,
+                                                                                   strict=True)],
+            "warnings": clip_warnings(samples),
+        }
+        held = self.world.held
+        if self._is_twin("mic") and held is not None:
+            meta.update({"contents": held.contents, "fill": held.fill,
+                         "preset": self.settings.preset})
+        return meta
+
+    @_guarded("place")
+    def place(self, target: Target) -> None:
+        self._require()
+        if not self._holding:
+            raise DriverError("ur: place with an empty hand")
+        if target.position is None:
+            raise DriverError("ur: place needs the bowl's robot-frame position")
+        x, y, z = (float(v) for v in target.position)
+        s = self.settings
+        legs = self._chain_leaning(
+            (x, y, z), [("place over bowl", s.drop_height),
+                        ("place retreat", s.drop_height + s.approach)]
+        )
+        self._run(legs[:1])
+        self.hand.open()
+        self._holding, self._picked = False, None
+        self._run(legs[1:])
+
+    @_guarded("put_back")
+    def put_back(self) -> None:
+        self._require()
+        if not self._holding or self._picked is None:
+            raise DriverError("ur: put_back without a bottle picked from the table")
+        s = self.settings
+        legs = self._chain_leaning(
+            self._picked, [("put back approach", s.approach),
+                           ("put back descend", -s.grasp_depth + 0.005),
+                           ("put back retreat", s.approach)]
+        )
+        self._run(legs[:2])
+        self.hand.open()
+        self._holding, self._picked = False, None
+        self._run(legs[2:])
+
+    @_guarded("home")
+    def home(self) -> None:
+        self._require()
+        self.move_joints(self.home_q, "home")
+
+    @property
+    def holding(self) -> bool:
+        return self._holding and self._picked is not None
+
+    # -- for calibration and bring-up ---------------------------------------------------------
+    def camera_intrinsics(self) -> dict[str, float]:
+        """``width, height, fx, fy, cx, cy`` (pixels) from the camera."""
+        return self.cam.intrinsics()
+
+    def attach_tool(self, render: ToolRender | None) -> None:
+        """Twin camera only: ``render(rgb, depth, T_base_tcp, T_base_cam, K)`` draws what the
+        hand holds (e.g. a ChArUco board) into every capture; None detaches it."""
+        if not isinstance(self.cam, TwinCamera):
+            raise DriverError("ur: attach_tool works on the twin camera only (camera=twin)")
+        self.cam.tool = render
+
+    @property
+    def twin_camera_to_robot(self) -> np.ndarray | None:
+        """The twin camera's true 4x4 camera -> base transform (m); None on a real camera."""
+        if not isinstance(self.cam, TwinCamera) or self.world.camera is None:
+            return None
+        return np.asarray(self.world.camera.camera_to_robot, dtype=np.float64)
+
+    def drain_events(self) -> list[dict[str, Any]]:
+        """Planned motions since the last call (joint targets, peak speeds, durations)."""
+        out, self.events = self.events, []
+        return out
