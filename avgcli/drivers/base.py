@@ -191,6 +191,10 @@ class Driver(abc.ABC):
         """Whether the hand holds a bottle now (used to make a failed task safe)."""
         return False
 
+    def drain_events(self) -> list[dict[str, Any]]:
+        """Events since the last call for the run's trace (e.g. planned motions); default none."""
+        return []
+
 
 def now() -> float:
     return time.time()

@@ -27,13 +27,14 @@ import numpy as np
 import soundfile as sf
 
 from avgcli import __version__
-from avgcli.drivers.base import ActionSpec, Driver, DriverError
+from avgcli.drivers.base import ActionSpec, Driver
 from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
 from avgcli.fsio import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Manifest, Recording, SplitName
 from avgcli.seeding import stable_seed
+from avgcli.task.episode import make_safe
 
 AUDIO_DIR = "raw/audio"
 SCENE_DIR = "raw/scenes"
@@ -403,8 +404,12 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             progress(len(jobs), len(jobs), "done")
     except KeyboardInterrupt:
         result.interrupted = True
-    except DriverError as e:
+        make_safe(driver, None)
+    except UsageError:
+        raise
+    except Exception as e:  # DriverError or a driver library's own (RuntimeError, OSError)
         result.failed = f"{type(e).__name__}: {e}"
+        make_safe(driver, None)
     finally:
         # The order matters: drop the partial item, index and save what is finished, then
         # release the hardware. The CLI prints the summary.

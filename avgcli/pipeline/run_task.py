@@ -25,7 +25,7 @@ from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Manifest
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
-from avgcli.task.episode import EpisodeResult, Truth, judge, run_episode
+from avgcli.task.episode import EpisodeResult, Truth, judge, make_safe, run_episode
 from avgcli.task.listen import ActiveListen, FullListen, ListenPolicy, NoAudio
 from avgcli.task.trace import Trace
 from avgcli.task.truth import truth_from_instruction, truth_from_text
@@ -207,6 +207,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                     index += 1
                     rng = np.random.default_rng(stable_seed(ep_seed, "policy-rng", policy))
                     ep = run_episode(driver, grounder, listeners[policy], actions, text, rng, trace)
+                    _drain(driver, trace)
                     after = driver.capture().layout if ep.error is None else None
                     success: bool | None
                     if ep.error is not None:
@@ -237,7 +238,15 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
         except KeyboardInterrupt:
             result.error, result.interrupted = "interrupted (Ctrl-C)", True
             trace.step("error", message=result.error)
+            make_safe(driver, trace)
+        except UsageError:
+            raise
+        except Exception as e:  # a driver's own exception (RuntimeError, OSError, DriverError)
+            result.error = f"{type(e).__name__}: {e}"
+            trace.step("error", message=result.error)
+            make_safe(driver, trace)
         finally:
+            _drain(driver, trace)
             driver.disconnect()
             trace.step(
                 "end", error=result.error, summary=[r.to_json(str(folder)) for r in result.reports]
@@ -270,3 +279,12 @@ def _set_scene(driver: Driver, st: Any, seed: int, cfg: RunTaskConfig) -> None:
                 f"driver {driver.name!r} cannot set up scenes ({e}); arrange the table and "
                 "give the instruction text without --scene/--episodes"
             ) from e
+
+
+def _drain(driver: Driver, trace: Trace) -> None:
+    """Write the motions the driver planned (drivers that keep them, e.g. ``ur``) to the trace."""
+    try:
+        for event in driver.drain_events():
+            trace.step("motion", **{k: v for k, v in event.items() if k != "kind"})
+    except Exception:  # a trace line is not worth masking the run's own outcome
+        pass

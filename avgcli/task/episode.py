@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from avgcli.drivers.base import ActionSpec, Driver, DriverError, Target
+from avgcli.drivers.base import ActionSpec, Driver, Target
 from avgcli.layout import Layout
 from avgcli.task.listen import Heard, ListenPolicy, NoAudio, existence_prior
 from avgcli.task.trace import Trace
@@ -142,7 +142,8 @@ def run_episode(
     rng: np.random.Generator,
     trace: Trace | None = None,
 ) -> EpisodeResult:
-    """Carry out ``text`` on ``driver``; see the module docstring. Never raises DriverError."""
+    """Carry out ``text`` on ``driver``; see the module docstring. Never raises DriverError (nor a
+    driver library's own exception) once the first capture is grounded."""
     frame = driver.capture()
     layout = frame.layout
     grounding = grounder.ground(frame.rgb, frame.depth, text)
@@ -158,10 +159,10 @@ def run_episode(
         )
     try:
         _execute(driver, grounding, listener, actions, rng, trace, layout, result)
-    except (DriverError, KeyboardInterrupt) as e:
+    except (Exception, KeyboardInterrupt) as e:  # any driver library's own exception too
         result.interrupted = isinstance(e, KeyboardInterrupt)
         result.error = "interrupted (Ctrl-C)" if result.interrupted else f"{type(e).__name__}: {e}"
-        _make_safe(driver, trace)
+        make_safe(driver, trace)
         if trace is not None:
             trace.step("error", message=result.error)
     return result
@@ -281,7 +282,7 @@ def _random_nonempty_subset(n: int, rng: np.random.Generator) -> list[int]:
             return [int(i) for i in np.flatnonzero(mask)]
 
 
-def _make_safe(driver: Driver, trace: Trace | None) -> None:
+def make_safe(driver: Driver, trace: Trace | None) -> None:
     """After a fault: put a held bottle back, send the arm home; never raise."""
     for what, fn in (("put_back", driver.put_back), ("home", driver.home)):
         if what == "put_back" and not driver.holding:
@@ -293,6 +294,9 @@ def _make_safe(driver: Driver, trace: Trace | None) -> None:
         except Exception as e:  # the arm may be unreachable; report, do not mask the fault
             if trace is not None:
                 trace.step(f"safe_{what}_failed", message=str(e))
+
+
+_make_safe = make_safe  # the old private name
 
 
 def judge(result: EpisodeResult, truth: Truth, layout_after: Layout | None) -> bool:

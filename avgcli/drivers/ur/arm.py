@@ -106,6 +106,26 @@ class Arm(abc.ABC):
         except Exception:  # the connection may be gone; nothing more can be done here
             pass
 
+    def hold(self, dt: float) -> list[ArmState]:
+        """Stay still ``dt`` s, reading the state at the state rate (a stop raises)."""
+        states: list[ArmState] = []
+        try:
+            end = self.now() + dt
+            period = 1.0 / self.rate_hz
+            while True:
+                remaining = end - self.now()
+                if remaining <= 1e-9:
+                    return states
+                self.sleep(min(period, remaining))
+                st = self.read()
+                states.append(st)
+                if st.emergency_stop or st.protective_stop:
+                    self.halt()
+                    raise DriverError("ur: the arm stopped (protective or emergency stop)")
+        except (RuntimeError, OSError) as e:
+            self.halt()
+            raise DriverError(f"ur: lost connection to the arm at {self.address} ({e})") from e
+
     def execute(self, motion: JointMotion, *, margin_s: float = 2.0) -> list[ArmState]:
         """Run ``motion`` to its end and return every state read while it ran.
 

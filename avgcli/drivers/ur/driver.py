@@ -46,7 +46,13 @@ from avgcli.drivers.ur.camera import (
 )
 from avgcli.drivers.ur.faults import FaultPlan, parse_faults
 from avgcli.drivers.ur.hand import Hand, ManualHand, RobotiqHand, SerialHand, TwinHand, terminal_ask
-from avgcli.drivers.ur.limits import JointMotion, Limits, plan
+from avgcli.drivers.ur.limits import (
+    JOINT_ACCELERATION_MAX,
+    JOINT_VELOCITY_MAX,
+    JointMotion,
+    Limits,
+    plan,
+)
 from avgcli.drivers.ur.mic import ExecutedMotion, Mic, SoundDeviceMic, TwinMic, clip_warnings
 from avgcli.drivers.ur.settings import URSettings, parse_settings
 from avgcli.drivers.ur.twin import HeldBottle, TwinWorld
@@ -401,14 +407,16 @@ class URDriver(Driver):
         lo[j] -= stroke / 2
         hi[j] += stroke / 2
         pre = self._plan(self._state().q, lo, f"{action.name} start pose")
+        # ur-rtde refuses speeds above its caps (3.14 rad/s, 40 rad/s^2): pi becomes 3.14.
+        speed = min(action.angular_velocity, JOINT_VELOCITY_MAX)
+        accel = min(action.angular_acceleration, JOINT_ACCELERATION_MAX)
         # Plan every stroke that fits (and check it) before anything moves.
         strokes: list[JointMotion] = []
         t = self.settings.lead_in
         q = lo
         while True:
             nxt = hi if len(strokes) % 2 == 0 else lo
-            m = self._plan(q, nxt, f"{action.name} stroke {len(strokes) + 1}",
-                           action.angular_velocity, action.angular_acceleration)
+            m = self._plan(q, nxt, f"{action.name} stroke {len(strokes) + 1}", speed, accel)
             if strokes and t + m.duration > action.duration - TAIL_S:
                 break
             if t + m.duration > action.duration - TAIL_S:
@@ -423,15 +431,13 @@ class URDriver(Driver):
         self.mic.start(action.duration, self.sample_rate)
         started = now()
         t0 = self.arm.now()
-        states = [self._state()]
-        self.arm.sleep(self.settings.lead_in)
+        states = [self._state(), *self.arm.hold(self.settings.lead_in)]
         for k, m in enumerate(strokes):
             states += self._run([m])
             if dwell > 0 and k < len(strokes) - 1:
-                self.arm.sleep(dwell)
-        states.append(self._state())
-        executed = ExecutedMotion(action.name, j, t0, states, action.duration,
-                                  action.angular_velocity, action.angular_acceleration)
+                states += self.arm.hold(dwell)
+        states += self.arm.hold(action.duration - (self.arm.now() - t0))
+        executed = ExecutedMotion(action.name, j, t0, states, action.duration, speed, accel)
         samples = self.mic.finish(action.duration + 2.0, executed, self.world.held)
         return Clip(samples=samples, sample_rate=self.sample_rate, action=action.name,
                     started=started, duration_s=len(samples) / self.sample_rate,
