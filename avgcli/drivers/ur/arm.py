@@ -332,6 +332,8 @@ class RtdeArm(Arm):
         self.rcv: Any = None
 
     def connect(self, timeout: float) -> None:
+        if self._probe:  # first: a missing controller is named by its address
+            probe_tcp(self.host, RTDE_PORT, timeout)
         cf, rf = self._control_factory, self._receive_factory
         if cf is None or rf is None:
             try:
@@ -341,8 +343,6 @@ class RtdeArm(Arm):
                 raise _missing("ur-rtde") from e
             cf = cf or rtde_control.RTDEControlInterface
             rf = rf or rtde_receive.RTDEReceiveInterface
-        if self._probe:
-            probe_tcp(self.host, RTDE_PORT, timeout)
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         try:
             fut = pool.submit(lambda: (rf(self.host), cf(self.host)))
