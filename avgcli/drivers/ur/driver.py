@@ -527,3 +527,10 @@ class URDriver(Driver):
         """Planned motions since the last call (joint targets, peak speeds, durations)."""
         out, self.events = self.events, []
         return out
+
+    def check(self, *, move: bool = False, seconds: float = 1.0) -> dict[str, Any]:
+        """Bring-up: a row per part and the devices found (see :mod:`.check`)."""
+        from avgcli.drivers.ur.check import check_parts, find_devices
+
+        return {"parts": check_parts(self, move=move, seconds=seconds),
+                "devices": find_devices(self)}
