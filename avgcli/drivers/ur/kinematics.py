@@ -81,6 +81,24 @@ def forward(model: URModel, q: np.ndarray, tool: np.ndarray | None = None) -> np
     return t @ tool if tool is not None else t
 
 
+def forward_many(model: URModel, qs: np.ndarray, tool: np.ndarray | None = None) -> np.ndarray:
+    """:func:`forward` of ``(N, 6)`` joints at once: ``(N, 4, 4)`` poses."""
+    qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
+    n = qs.shape[0]
+    t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    for i in range(6):
+        ct, st = np.cos(qs[:, i]), np.sin(qs[:, i])
+        ca, sa = math.cos(ALPHA[i]), math.sin(ALPHA[i])
+        a, d = model.a[i], model.d[i]
+        link = np.zeros((n, 4, 4))
+        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = ct, -st * ca, st * sa, a * ct
+        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = st, ct * ca, -ct * sa, a * st
+        link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa, ca, d
+        link[:, 3, 3] = 1.0
+        t = t @ link
+    return t @ tool if tool is not None else t
+
+
 def inverse(model: URModel, pose: np.ndarray, tool: np.ndarray | None = None) -> list[np.ndarray]:
     """Every joint solution (up to 8, each ``(6,)`` in (-pi, pi]) that reaches ``pose``.
 

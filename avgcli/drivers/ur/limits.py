@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from avgcli.drivers.base import DriverError
-from avgcli.drivers.ur.kinematics import URModel, forward
+from avgcli.drivers.ur.kinematics import URModel, forward_many
 
 #: ur-rtde's caps (rtde_control_interface.h): UR_JOINT_VELOCITY_MAX, UR_JOINT_ACCELERATION_MAX.
 JOINT_VELOCITY_MAX = 3.14
@@ -189,12 +189,14 @@ class Limits:
         n = max(20, math.ceil(motion.duration * self.samples_per_s) + 1)
         t = np.linspace(0.0, motion.duration, n)
         qs, _ = motion.sample(t)
-        tcp = np.empty((n, 3))
-        for i, q in enumerate(qs):
-            flange = forward(model, q)
-            tcp[i] = (flange @ tool)[:3, 3]
-            self.check_point(flange[:3, 3], what, "flange")
-            self.check_point(tcp[i], what, "TCP")
+        flange = forward_many(model, qs)
+        tcp = (flange @ tool)[:, :3, 3]
+        for part, pts in (("flange", flange[:, :3, 3]), ("TCP", tcp)):
+            x0, x1, y0, y1, z0, z1 = self.box
+            lo, hi = np.array([x0, y0, z0]), np.array([x1, y1, z1])
+            bad = np.flatnonzero(np.any((pts < lo) | (pts > hi), axis=1))
+            if bad.size:
+                self.check_point(pts[bad[0]], what, part)
         dt = t[1] - t[0]
         peak = float(np.max(np.linalg.norm(np.diff(tcp, axis=0), axis=1))) / dt
         if peak > self.tcp_speed + 1e-6:
