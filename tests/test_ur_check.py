@@ -1,4 +1,4 @@
-"""``avg drivers --check ur``: the bring-up table; an unreachable controller fails fast in one line."""
+"""``avg drivers --check ur``: the bring-up table; no controller fails fast in one line."""
 
 from __future__ import annotations
 

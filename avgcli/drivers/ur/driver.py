@@ -455,6 +455,10 @@ class URDriver(Driver):
                                                                                    strict=True)],
             "warnings": clip_warnings(samples),
         }
+        for w in meta["warnings"]:
+            print(f"ur: warning: the {ex.action} clip is at the {w}" if w == "noise floor"
+                  else f"ur: warning: the {ex.action} clip {w}; lower the input gain",
+                  file=sys.stderr)
         held = self.world.held
         if self._is_twin("mic") and held is not None:
             meta.update({"contents": held.contents, "fill": held.fill,
