@@ -26,7 +26,6 @@ connections halt the arm and raise :class:`DriverError`; every wait has a timeou
 from __future__ import annotations
 
 import functools
-import math
 import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -35,17 +34,10 @@ import numpy as np
 
 from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target, now
 from avgcli.drivers.ur import kinematics as kin
-from avgcli.drivers.ur.arm import Arm, ArmState, RtdeArm, TwinArm
-from avgcli.drivers.ur.camera import (
-    CameraPart,
-    K4aCamera,
-    OpenCVCamera,
-    RealsenseCamera,
-    ToolRender,
-    TwinCamera,
-)
+from avgcli.drivers.ur.arm import Arm, ArmState
+from avgcli.drivers.ur.camera import CameraPart, OpenCVCamera, ToolRender, TwinCamera
 from avgcli.drivers.ur.faults import FaultPlan, parse_faults
-from avgcli.drivers.ur.hand import Hand, ManualHand, RobotiqHand, SerialHand, TwinHand, terminal_ask
+from avgcli.drivers.ur.hand import Hand, terminal_ask
 from avgcli.drivers.ur.limits import (
     JOINT_ACCELERATION_MAX,
     JOINT_VELOCITY_MAX,
@@ -53,21 +45,24 @@ from avgcli.drivers.ur.limits import (
     Limits,
     plan,
 )
-from avgcli.drivers.ur.mic import ExecutedMotion, Mic, SoundDeviceMic, TwinMic, clip_warnings
-from avgcli.drivers.ur.settings import URSettings, parse_settings
+from avgcli.drivers.ur.mic import ExecutedMotion, Mic
+from avgcli.drivers.ur.motions import (
+    ACTION_JOINTS,
+    LEANS_DEG,
+    REFERENCE_Q,
+    TAIL_S,
+    clip_meta,
+    home_pose,
+    listening_pose,
+    tool_pose,
+)
+from avgcli.drivers.ur.parts import make_arm, make_camera, make_hand, make_mic
+from avgcli.drivers.ur.settings import parse_settings
 from avgcli.drivers.ur.twin import HeldBottle, TwinWorld
 from avgcli.layout import Layout
 from avgcli.manifest.schema import Camera, SceneType
 from avgcli.seeding import stable_seed
 
-#: Which joint (0-based index into q) performs each action, and its name.
-ACTION_JOINTS: dict[str, int] = {"yaw": 4, "roll": 5, "pitch": 3, "shake": 3}
-JOINT_NAMES = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
-#: Joint configuration the default home / listening poses are solved near (elbow up).
-REFERENCE_Q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
-#: Tool lean angles tried for a pick or place, degrees (0 = tool straight down).
-LEANS_DEG = (0.0, -15.0, 15.0, -30.0, 30.0, -45.0, 45.0, -60.0)
-TAIL_S = 0.06  # the last stroke ends this long before the clip does
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -86,24 +81,6 @@ def _guarded(what: str) -> Callable[[F], F]:
         return wrapper  # type: ignore[return-value]
 
     return deco
-
-
-def tool_pose(x: float, y: float, z: float, lean_deg: float = 0.0) -> np.ndarray:
-    """TCP pose over ``(x, y, z)`` (m): tool down, its x axis radial, leaned by ``lean_deg``
-    about the tangential axis (negative: the tool points away from the base)."""
-    az = math.atan2(y, x)
-    t = kin.tool_down(x, y, z, yaw=az)
-    axis = np.array([-math.sin(az), math.cos(az), 0.0])
-    t[:3, :3] = kin.rotvec_to_matrix(axis * math.radians(lean_deg)) @ t[:3, :3]
-    return t
-
-
-def listening_pose(x: float = 0.45, y: float = 0.0, z: float = 0.40) -> np.ndarray:
-    """TCP pose with the tool horizontal, pointing along +x (away from the base)."""
-    t = np.eye(4)
-    t[:3, :3] = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
-    t[:3, 3] = (x, y, z)
-    return t
 
 
 class URDriver(Driver):
@@ -130,7 +107,7 @@ class URDriver(Driver):
             np.asarray(s.joint_lower), np.asarray(s.joint_upper), tuple(s.workspace),  # type: ignore[arg-type]
             s.tcp_speed_limit, samples_per_s=self.kin.state_rate_hz,
         )
-        self.home_q = self._joints(s.home_q, kin.tool_down(0.15, -0.30, 0.35), "home_q")
+        self.home_q = self._joints(s.home_q, home_pose(), "home_q")
         self.listen_q = self._joints(s.listen_q, listening_pose(), "listen_q")
         self.faults = FaultPlan(parse_faults(s.fault) if s.fault else {})
         self.world = TwinWorld()
@@ -141,45 +118,11 @@ class URDriver(Driver):
         self.ask: Callable[[str, float], str | None] = terminal_ask
         self._picked: tuple[float, float, float] | None = None
         self._holding = False
-        self.arm = arm or self._make_arm(s)
-        self.hand = hand or self._make_hand(s)
-        self.cam = camera or self._make_camera(s)
-        self.mic = mic or self._make_mic(s)
-
-    # -- parts --------------------------------------------------------------------------------
-    def _make_arm(self, s: URSettings) -> Arm:
-        if s.part("arm") == "twin":
-            return TwinArm(self.kin, self.home_q, self.tool, self.faults)
-        return RtdeArm(s.host, self.kin)
-
-    def _make_hand(self, s: URSettings) -> Hand:
-        kind = s.part("hand")
-        if kind == "twin":
-            return TwinHand(self.world, lambda: self.tcp_pose()[:3, 3], self.faults)
-        if kind == "robotiq":
-            return RobotiqHand(s.host, s.robotiq_port, s.hand_timeout)
-        if kind == "serial":
-            return SerialHand(s.serial_port, s.serial_baud, s.hand_timeout)
-        return ManualHand(24 * s.hand_timeout, ask=lambda p, t: self.ask(p, t))
-
-    def _make_camera(self, s: URSettings) -> CameraPart:
-        kind = s.part("camera")
-        if kind == "twin":
-            return TwinCamera(self.world, s.render, tcp_pose=self.tcp_pose)
-        if kind == "realsense":
-            return RealsenseCamera(640, 480, s.camera_serial)
-        if kind == "k4a":
-            return K4aCamera(int(s.camera_index) if s.camera_index.isdigit() else 0)
-        idx: int | str = int(s.camera_index) if s.camera_index.isdigit() else s.camera_index
-        return OpenCVCamera(idx, None, s.table_z)
-
-    def _make_mic(self, s: URSettings) -> Mic:
-        if s.part("mic") == "twin":
-            return TwinMic(s.preset)
-        dev: str | int | None = s.mic_device
-        if isinstance(dev, str) and dev.isdigit():
-            dev = int(dev)
-        return SoundDeviceMic(dev, s.mic_channels)
+        self.arm = arm or make_arm(s, self.kin, self.home_q, self.tool, self.faults)
+        self.hand = hand or make_hand(s, self.world, lambda: self.tcp_pose()[:3, 3], self.faults,
+                                      lambda p, t: self.ask(p, t))
+        self.cam = camera or make_camera(s, self.world, self.tcp_pose)
+        self.mic = mic or make_mic(s)
 
     def _joints(self, given: list[float] | None, pose: np.ndarray, option: str) -> np.ndarray:
         if given is not None:
@@ -246,7 +189,7 @@ class URDriver(Driver):
             if self.settings.dry_run:
                 print(
                     f"ur plan: {m.what}: q -> {event['target_q']} rad, peak "
-                    f"{max(event['peak_speed'], default=0.0):.2f} rad/s, {m.duration:.2f} s",
+                    f"{float(np.max(m.peak_speed)):.2f} rad/s, {m.duration:.2f} s",
                     file=sys.stderr,
                 )
             states += self.arm.execute(m)
@@ -441,24 +384,10 @@ class URDriver(Driver):
         samples = self.mic.finish(action.duration + 2.0, executed, self.world.held)
         return Clip(samples=samples, sample_rate=self.sample_rate, action=action.name,
                     started=started, duration_s=len(samples) / self.sample_rate,
-                    meta=self._clip_meta(executed, samples))
+                    meta=self._meta(executed, samples))
 
-    def _clip_meta(self, ex: ExecutedMotion, samples: np.ndarray) -> dict[str, Any]:
-        t, w = ex.wrist_speed()
-        moving = np.flatnonzero(np.abs(w) > 1e-3)
-        meta: dict[str, Any] = {
-            "joint": JOINT_NAMES[ex.joint],
-            "peak_wrist_velocity": round(float(np.max(np.abs(w))) if w.size else 0.0, 4),
-            "motion_start": round(float(t[moving[0]]), 4) if moving.size else None,
-            "motion_end": round(float(t[moving[-1]]), 4) if moving.size else None,
-            "wrist_speed": [[round(float(a), 4), round(float(b), 4)] for a, b in zip(t, w,
-                                                                                   strict=True)],
-            "warnings": clip_warnings(samples),
-        }
-        for w in meta["warnings"]:
-            print(f"ur: warning: the {ex.action} clip is at the {w}" if w == "noise floor"
-                  else f"ur: warning: the {ex.action} clip {w}; lower the input gain",
-                  file=sys.stderr)
+    def _meta(self, ex: ExecutedMotion, samples: np.ndarray) -> dict[str, Any]:
+        meta = clip_meta(ex, samples)
         held = self.world.held
         if self._is_twin("mic") and held is not None:
             meta.update({"contents": held.contents, "fill": held.fill,
