@@ -227,3 +227,19 @@ def test_calibration_hooks(twin: URDriver) -> None:
     assert calls == [frame.rgb.shape] and int(frame.rgb[0, 0, 0]) == 255
     assert twin.camera_intrinsics()["fx"] == pytest.approx(M.camera.fx)
     assert math.isfinite(frame.depth.mean())
+
+
+def test_motion_profile_takes_an_executed_velocity() -> None:
+    """The sim's hook: an executed wrist velocity replaces the drawn strokes."""
+    from avgcli.drivers.sim.motion import motion_profile, strokes_of
+
+    omega = np.zeros(1600)
+    omega[100:500], omega[600:900] = 2.0, -2.0
+    assert strokes_of(omega) == ([100, 600], [499, 899])
+    p = motion_profile("shake", 0.1, 3.14, 8.0, 16000, np.random.default_rng(0), omega=omega)
+    np.testing.assert_allclose(p.omega, omega)
+    assert (p.start, p.stop) == (100, 899) and list(p.reversals) == [100, 499, 899]
+    assert p.excitation[:100].max() == 0.0 and p.excitation[100:900].max() > 0.0
+    with pytest.raises(ValueError, match="shape"):
+        motion_profile("shake", 0.1, 3.14, 8.0, 16000, np.random.default_rng(0),
+                       omega=np.zeros(5))
