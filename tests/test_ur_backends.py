@@ -163,6 +163,27 @@ def test_rtde_fault_mid_motion_halts_with_stopj(fault: dict, message: str) -> No
     d.disconnect()
 
 
+def test_ctrl_c_mid_motion_halts_the_asynchronous_move(monkeypatch: pytest.MonkeyPatch) -> None:
+    d, ctl = rtde_driver()
+    target = d.home_q.copy()
+    target[0] += 0.6
+    reads = {"n": 0}
+    real = FakeReceive.getActualQ
+
+    def interrupted(self: FakeReceive) -> list[float]:
+        reads["n"] += 1
+        if reads["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(FakeReceive, "getActualQ", interrupted)
+    ctl.calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        d.move_joints(target, "test move")
+    assert [kind for kind, _ in ctl.calls] == ["moveJ", "stopJ"]
+    d.disconnect()
+
+
 def test_host_with_nothing_listening_fails_fast_naming_address_and_port() -> None:
     with socket.socket() as s:  # a free port nobody listens on: connection refused
         s.bind(("127.0.0.1", 0))

@@ -125,6 +125,9 @@ class Arm(abc.ABC):
         except (RuntimeError, OSError) as e:
             self.halt()
             raise DriverError(f"ur: lost connection to the arm at {self.address} ({e})") from e
+        except KeyboardInterrupt:
+            self.halt()
+            raise
 
     def execute(self, motion: JointMotion, *, margin_s: float = 2.0) -> list[ArmState]:
         """Run ``motion`` to its end and return every state read while it ran.
@@ -171,6 +174,9 @@ class Arm(abc.ABC):
                 f"ur: lost connection to the arm at {self.address} during {what} ({e}); "
                 "the arm is halted"
             ) from e
+        except KeyboardInterrupt:  # Ctrl-C: the asynchronous move must not go on
+            self.halt()
+            raise
 
 
 # -- twin ------------------------------------------------------------------------------------

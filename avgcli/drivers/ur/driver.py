@@ -374,12 +374,16 @@ class URDriver(Driver):
         self.mic.start(action.duration, self.sample_rate)
         started = now()
         t0 = self.arm.now()
-        states = [self._state(), *self.arm.hold(self.settings.lead_in)]
-        for k, m in enumerate(strokes):
-            states += self._run([m])
-            if dwell > 0 and k < len(strokes) - 1:
-                states += self.arm.hold(dwell)
-        states += self.arm.hold(action.duration - (self.arm.now() - t0))
+        try:
+            states = [self._state(), *self.arm.hold(self.settings.lead_in)]
+            for k, m in enumerate(strokes):
+                states += self._run([m])
+                if dwell > 0 and k < len(strokes) - 1:
+                    states += self.arm.hold(dwell)
+            states += self.arm.hold(action.duration - (self.arm.now() - t0))
+        except BaseException:
+            self.mic.abort()
+            raise
         executed = ExecutedMotion(action.name, j, t0, states, action.duration, speed, accel)
         samples = self.mic.finish(action.duration + 2.0, executed, self.world.held)
         return Clip(samples=samples, sample_rate=self.sample_rate, action=action.name,

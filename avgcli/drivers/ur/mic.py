@@ -103,6 +103,9 @@ class Mic(abc.ABC):
     ) -> np.ndarray:
         """The recording, float32 ``(n,)`` in [-1, 1]; waits at most ``timeout`` s."""
 
+    def abort(self) -> None:  # noqa: B027 - optional for a backend
+        """Stop a recording that will not be finished (a fault mid-action); never raises."""
+
     @staticmethod
     def find() -> list[dict[str, Any]]:
         return []
@@ -217,6 +220,14 @@ class SoundDeviceMic(Mic):
         rec, self._rec = self._rec, None
         x = np.asarray(rec, dtype=np.float32)
         return x.mean(axis=1) if x.ndim == 2 else x
+
+    def abort(self) -> None:
+        self._rec = None
+        try:
+            if self._sd is not None:
+                self._sd.stop()
+        except Exception:  # the stream may already be gone
+            pass
 
     def level(self, seconds: float, sample_rate: int) -> float:
         """dBFS over ``seconds`` of room sound (for ``avg drivers --check``)."""
