@@ -443,3 +443,14 @@ def test_missing_libraries_name_the_extra() -> None:
             part.connect(0.5)
         except DriverError as e:
             assert "pip install -e '.[ur]'" in str(e) or "cannot start" in str(e)
+
+
+def test_missing_ur_rtde_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rtde_control", None)  # import raises ImportError
+    with pytest.raises(DriverError, match=r"pip install -e '\.\[ur\]'"):
+        RtdeArm("10.0.0.9", MODELS["ur5"], probe=False).connect(1.0)
+    monkeypatch.setitem(sys.modules, "serial", None)
+    with pytest.raises(DriverError, match="pyserial"):
+        SerialHand("/dev/ttyUSB0").connect(1.0)
