@@ -171,7 +171,10 @@ class URDriver(Driver):
 
     # -- motion -------------------------------------------------------------------------------
     def _state(self) -> ArmState:
-        return self.arm.read()
+        try:
+            return self.arm.read()
+        except (RuntimeError, OSError) as e:  # not connected, or the link is gone
+            raise DriverError(f"ur: cannot read the arm's state at {self.arm.address}: {e}") from e
 
     def _plan(self, start: np.ndarray, target: np.ndarray, what: str,
               speed: float | None = None, accel: float | None = None) -> JointMotion:
