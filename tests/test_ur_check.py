@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 
+import pytest
 from typer.testing import CliRunner
 
 from avgcli.cli.main import app
@@ -52,3 +53,17 @@ def test_generic_check_of_the_sim_driver() -> None:
     out = json.loads(result.stdout)
     assert out["driver"] == "sim" and len(out["parts"]) == 1
     assert result.exit_code == (0 if out["ok"] else 1)
+
+
+def test_missing_library_message_keeps_the_extra_literal(monkeypatch: pytest.MonkeyPatch) -> None:
+    """'.[ur]' must reach the terminal as written (rich would eat "[ur]" as markup)."""
+    import sys
+
+    from avgcli.drivers.ur import arm
+
+    monkeypatch.setattr(arm, "probe_tcp", lambda *a: None)  # a controller answers
+    monkeypatch.setitem(sys.modules, "rtde_control", None)  # but ur-rtde is not installed
+    result = runner.invoke(app, ["drivers", "--check", "ur", "--driver-opt", "hand=twin",
+                                 "--driver-opt", "camera=twin", "--driver-opt", "mic=twin"])
+    assert result.exit_code == 1
+    assert "pip install -e '.[ur]'" in result.output

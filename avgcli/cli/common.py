@@ -12,6 +12,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -61,7 +62,9 @@ def set_debug(value: bool) -> None:
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    console.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    # the message is plain text: "[ur]" in "pip install -e '.[ur]'" is not rich markup
+    console.print(f"[bold red]error:[/] {escape(message)}", markup=True, highlight=False,
+                  soft_wrap=True)
     raise typer.Exit(code)
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from avgcli.cli.common import (
     DatasetOpt,
@@ -103,5 +104,5 @@ def command(
         if result.interrupted:
             raise typer.Exit(130)
         if result.failed:
-            console.print(f"[bold red]error:[/] driver fault: {result.failed}")
+            console.print(f"[bold red]error:[/] driver fault: {escape(result.failed)}")
             raise typer.Exit(1)

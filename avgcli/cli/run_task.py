@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from avgcli.cli.common import (
@@ -131,7 +132,7 @@ def command(
                 print_json(result.reports[0].to_json(result.trace))
         if result.error:
             console.print(
-                f"[bold red]error:[/] {result.error}; the world was made safe, "
-                f"trace saved to {result.trace}"
+                f"[bold red]error:[/] {escape(result.error)}; the world was made safe, "
+                f"trace saved to {escape(result.trace)}"
             )
             raise typer.Exit(130 if result.interrupted else 1)
