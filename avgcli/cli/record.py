@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from avgcli.cli.common import (
     DatasetOpt,
@@ -114,5 +115,5 @@ def command(
         if result.interrupted:
             raise typer.Exit(130)
         if result.failed:
-            console.print(f"[bold red]error:[/] driver fault: {result.failed}")
+            console.print(f"[bold red]error:[/] driver fault: {escape(result.failed)}")
             raise typer.Exit(1)

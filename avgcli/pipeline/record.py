@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from avgcli.drivers.base import ActionSpec, Driver, DriverError
+from avgcli.drivers.base import ActionSpec, Driver
 from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
 from avgcli.fsio import remove_stale_temps
@@ -35,6 +35,7 @@ from avgcli.manifest.files import (
 from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import Manifest, SplitName
 from avgcli.seeding import stable_seed
+from avgcli.task.episode import make_safe
 
 #: A temp file untouched this long is a leftover of a killed writer (one take or scene is
 #: written in milliseconds); younger ones may belong to another record running beside.
@@ -302,8 +303,12 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             progress(len(jobs), len(jobs), "done")
     except KeyboardInterrupt:
         result.interrupted = True
-    except DriverError as e:
+        make_safe(driver, None)
+    except UsageError:
+        raise
+    except Exception as e:  # DriverError or a driver library's own (RuntimeError, OSError)
         result.failed = f"{type(e).__name__}: {e}"
+        make_safe(driver, None)
     finally:
         # The order matters: drop the partial item, index and save what is finished, then
         # release the hardware. The CLI prints the summary.
