@@ -75,7 +75,9 @@ def _oracle_grounding(monkeypatch: pytest.MonkeyPatch) -> None:
         def ground(self, rgb: Any, depth: Any, text: str) -> Any:
             return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
 
-        def from_scores(self, scores: Any, j: int, parsed: Any, depth: Any) -> Any:
+        def from_scores(
+            self, scores: Any, j: int, parsed: Any, depth: Any, rgb: Any = None
+        ) -> Any:
             # Table III reuses the grounding evaluation's scores; the oracle ignores them.
             return OracleGrounder(seen["layout"]).ground(None, depth, parsed.text)  # type: ignore[arg-type]
 
@@ -172,7 +174,9 @@ def test_run_task_compare_runs_the_three_systems_on_the_same_episodes(
         def ground(self, rgb: Any, depth: Any, text: str) -> Any:
             return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
 
-        def from_scores(self, scores: Any, j: int, parsed: Any, depth: Any) -> Any:
+        def from_scores(
+            self, scores: Any, j: int, parsed: Any, depth: Any, rgb: Any = None
+        ) -> Any:
             # Table III reuses the grounding evaluation's scores; the oracle ignores them.
             return OracleGrounder(seen["layout"]).ground(None, depth, parsed.text)  # type: ignore[arg-type]
 

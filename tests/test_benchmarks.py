@@ -30,6 +30,7 @@ SCRIPTS: dict[str, list[str]] = {
     "audio_recipes.py": ["--dataset", "{ds}", "--variant", "paper", "--seeds", "0", "--tiny"],
     "grounding.py": ["--tiny", "--json"],
     "record_speed.py": ["--takes", "1"],
+    "ur_twin_vs_sim.py": ["-d", "{sds}", "--episodes", "1"],
     "sim_cell_snr.py": ["--bottles", "1", "--contents", "hawthorn"],
     "sim_scenes_figure.py": ["--out", "{tmp}/sim_scenes.png"],
     "sim_spectrograms.py": ["--out", "{tmp}/sim_spectrograms.png"],
@@ -50,7 +51,9 @@ def test_benchmark_runs_at_tiny_size(script: str, tmp_path: Path) -> None:
         ds = str(make_dataset(tmp_path, takes=4).root)
     if "{gds}" in " ".join(SCRIPTS[script]):
         ds = str(_toy_grounding(tmp_path / "gds"))
-    args = [a.format(ds=ds, gds=ds, tmp=tmp_path) for a in SCRIPTS[script]]
+    if "{sds}" in " ".join(SCRIPTS[script]):
+        ds = str(_tiny_system(tmp_path / "sds"))
+    args = [a.format(ds=ds, gds=ds, sds=ds, tmp=tmp_path) for a in SCRIPTS[script]]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
     r = subprocess.run(
         [sys.executable, str(BENCH / script), *args],
@@ -95,4 +98,29 @@ def _toy_grounding(folder: Path) -> Path:
     run_train_grounding(
         TrainGroundingConfig(dataset=folder, epochs=1, seed=0, images_per_step=8)
     )
+    return folder
+
+
+def _tiny_system(folder: Path) -> Path:
+    """A simulated data set with both audio recipes and a grounding model, each trained for
+    one epoch: what ``run-task --compare`` needs."""
+    from typer.testing import CliRunner
+
+    from avgcli.cli.main import app
+    from avgcli.pipeline.init import run_init
+
+    run_init(folder, REPO / "datasets" / "paper", seed=3)
+    runner = CliRunner()
+    for args in (
+        ["record", "--all", "--takes", "4"],
+        ["record", "--scene", "1", "--count", "12"],
+        ["record", "--scene", "3", "--count", "12"],
+        ["build-dataset"],
+        ["train-audio", "--recipe", "paper", "--epochs", "1", "--out", "audio-paper"],
+        ["train-audio", "--recipe", "best", "--epochs", "1", "--members", "1",
+         "--out", "audio-best"],
+        ["train-grounding", "--epochs", "1"],
+    ):
+        r = runner.invoke(app, [*args, "-d", str(folder)])
+        assert r.exit_code == 0, r.output
     return folder

@@ -36,7 +36,8 @@ from avgcli.manifest.io import load_manifest
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
 SR = 16000
-UNJUDGED = "Find the bottle with the pill, put it in the bowl."  # two bowls: no ground truth
+#: A run the driver cannot judge (the fixture hides the ground truth): its OTSR is undefined.
+UNJUDGED = "Find the bottle with the pill, put it in the left bowl."
 
 
 # -- helpers ---------------------------------------------------------------------------------
@@ -119,9 +120,14 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, s
             "run-task", "-d", root, "--scene", "1", "--episodes", "1", "--compare",
             "--paper-model", o_model_dir(o),
         )
-        o["run-task unjudged"] = avg_stdout(
-            "run-task", UNJUDGED, "-d", root, "--scene", "1", "--report", report
-        )
+        with pytest.MonkeyPatch.context() as mp:
+            # No ground truth (as on a real cell with nobody to ask), and the tiny model's
+            # "I see no left bowl" check out of the way: the run happens and stays unjudged.
+            mp.setattr("avgcli.pipeline.run_task.truth_from_text", lambda *a: None)
+            mp.setattr("avgcli.grounding.infer.absent_message", lambda *a, **k: None)
+            o["run-task unjudged"] = avg_stdout(
+                "run-task", UNJUDGED, "-d", root, "--scene", "1", "--report", report
+            )
         o["drivers"] = avg_stdout("drivers")
     return root, o
 
@@ -345,7 +351,7 @@ def test_empty_instruction_is_the_blank_one_s_usage_error(
     for text in ("", "   "):
         r = runner.invoke(app, ["run-task", text, "-d", str(root), "--scene", "1"])
         lines.append(one_error_line(r, 2))
-    assert all("names no content, bowl or landmark" in ln for ln in lines), lines
+    assert lines[0] == lines[1] and "instruction is empty" in lines[0], lines
 
 
 # -- imported recordings -----------------------------------------------------------------------

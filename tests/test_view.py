@@ -131,7 +131,7 @@ def test_grounder_outputs_region_attention_and_every_detection(
     net = GroundingNet(cfg).eval()
     boxes = torch.tensor([[4.0, 4, 20, 30], [30, 8, 44, 36], [10, 40, 40, 60]])
     fixed = (boxes, torch.tensor([0.9, 0.7, 0.8]), torch.tensor([0, 0, 1]))  # two bottles, a bowl
-    monkeypatch.setattr(infer, "detect", lambda head, raw: [fixed] * raw.shape[0])
+    monkeypatch.setattr(infer, "detect", lambda head, raw, **kw: [fixed] * raw.shape[0])
     text = "Find the bottle with the pill, put it in the red bowl."
     vocab = Vocab.build([text])
     img = torch.randint(0, 255, (1, 3, 64, 64), dtype=torch.uint8)

@@ -293,6 +293,12 @@ def parse_instruction(text: str, m: Manifest) -> ParsedInstruction:
     """
     lex = _Lexicon.of(m)
     typed = tokenize(text)
+    if not typed:  # "" and "   " alike: nothing to read at all
+        raise InstructionRefused(
+            "the instruction is empty; say what to find and where to put it, e.g. "
+            "\"Find the bottle with the hawthorn, put it in the left bowl\"",
+            missing="contents",
+        )
     tokens, notices = list(typed), []
     targets, known = lex.targets(), lex.known(m)
     for i, w in enumerate(typed):
