@@ -13,7 +13,6 @@ import numpy as np
 
 from avgcli.drivers.base import DriverError
 from avgcli.drivers.ur.camera import K4aCamera, OpenCVCamera, RealsenseCamera, TwinCamera
-from avgcli.drivers.ur.driver import URDriver
 from avgcli.drivers.ur.mic import SoundDeviceMic, TwinMic, level_dbfs
 
 SAFETY = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 5: "safeguard stop",
@@ -26,7 +25,7 @@ def _row(part: str, backend: str, ok: bool, detail: str) -> dict[str, Any]:
     return {"part": part, "backend": backend, "ok": ok, "detail": detail}
 
 
-def find_devices(d: URDriver) -> list[dict[str, Any]]:
+def find_devices(d: Any) -> list[dict[str, Any]]:  # d: a URDriver
     """Devices the chosen real backends can see (static discovery)."""
     s = d.settings
     found: list[dict[str, Any]] = []
@@ -42,7 +41,7 @@ def find_devices(d: URDriver) -> list[dict[str, Any]]:
     return found
 
 
-def check_parts(d: URDriver, *, move: bool = False, seconds: float = 1.0) -> list[dict[str, Any]]:
+def check_parts(d: Any, *, move: bool = False, seconds: float = 1.0) -> list[dict[str, Any]]:
     """One row per part: ``{"part", "backend", "ok", "detail"}``. ``d`` is configured, not
     connected; every part it opens is closed again."""
     s = d.settings

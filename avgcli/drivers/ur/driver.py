@@ -32,8 +32,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+import avgcli.drivers.ur.kinematics as kin
 from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target, now
-from avgcli.drivers.ur import kinematics as kin
 from avgcli.drivers.ur.arm import Arm, ArmState
 from avgcli.drivers.ur.camera import CameraPart, OpenCVCamera, ToolRender, TwinCamera
 from avgcli.drivers.ur.faults import FaultPlan, parse_faults
