@@ -391,3 +391,51 @@ def test_sim_fault_leaves_world_consistent(tmp_path: Path, fail_after: int) -> N
     assert all(b.in_bowl in (None, before.bowls[0].id) for b in after.bottles)
     steps = [s["step"] for s in read_trace(tmp_path / "t" / "trace.jsonl")]
     assert steps[-1] == "error" and "ground" in steps
+
+
+def test_a_pick_with_nothing_to_grasp_moves_on_to_the_next_candidate() -> None:
+    """A false candidate (a box on the bare table) is a miss, not a fault: the simulator's
+    hand closes on nothing (GraspError), the episode goes on with the real bottles."""
+    from avgcli.drivers.sim.driver import SimDriver
+    from avgcli.manifest.paper import default_camera, paper_scene_types
+
+    st = next(s for s in paper_scene_types() if s.instruction_type == "existence")
+    cell = SimDriver({})
+    cell.connect()
+    cell.configure(sample_rate=16000, camera=default_camera(), contents=M.content_names)
+    cell.new_scene(st, 4)
+    lay = cell.capture().layout
+    assert lay is not None
+    target = lay.bottles[-1].contents
+    assert target is not None
+    real = OracleGrounder(lay)
+
+    class WithAFalseCandidate:
+        def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Grounding:
+            g = real.ground(rgb, depth, text)
+            ghost = G("bottle", (0.0, 0.0, 4.0, 4.0), (2.0, 2.0), (5.0, 5.0, 0.11))
+            return Grounding(g.parsed, [ghost, *g.candidates], g.destination)
+
+    text = f"Find the bottle with the {M.content(target).display}, put it in the left bowl."
+    ep = run_episode(
+        cell, WithAFalseCandidate(), full_sim(), ACTIONS, text, np.random.default_rng(0)
+    )
+    assert ep.error is None and ep.missed == [0]  # the ghost, and only it
+    assert [e.true_id for e in ep.examined] == [b.id for b in lay.bottles]  # every real one
+    assert ep.sound_actions == 4 * len(lay.bottles) and not cell.holding
+
+
+def full_sim() -> Any:
+    """A listener that hears nothing useful but runs the four actions (the sim's clips)."""
+
+    class Deaf:
+        name = "deaf"
+
+        def listen(self, perform: Any, target: str, prior: float | None = None) -> Any:
+            from avgcli.task.listen import Heard
+
+            for a in ACTIONS:
+                perform(a)
+            return Heard(None, False, actions=list(ACTIONS))
+
+    return Deaf()

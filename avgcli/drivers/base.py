@@ -36,6 +36,11 @@ class DriverTimeout(DriverError):
     """A command did not finish in time."""
 
 
+class GraspError(DriverError):
+    """``pick`` found nothing to grasp at the target (a miss, not a fault): the hand is empty
+    and the arm clear of the table, so the task can go on with the next candidate."""
+
+
 @dataclass(frozen=True)
 class ActionSpec:
     """A sound-making action as the manifest defines it.

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from avgcli.drivers.base import ActionSpec, Driver, Target
+from avgcli.drivers.base import ActionSpec, Driver, GraspError, Target
 from avgcli.layout import Layout
 from avgcli.task.listen import Heard, ListenPolicy, NoAudio, existence_prior
 from avgcli.task.trace import Trace
@@ -99,6 +99,7 @@ class EpisodeResult:
     error: str | None = None
     interrupted: bool = False
     refused: str | None = None  # "I see no purple bowl": nothing was moved
+    missed: list[int] = field(default_factory=list)  # candidates with nothing to grasp
 
     @property
     def sound_actions(self) -> int:
@@ -198,9 +199,14 @@ def _execute(
         if trace is not None:
             trace.step(kind, **kw)
 
-    def pick(i: int) -> Examined:
+    def pick(i: int) -> Examined | None:
         c = cands[i]
-        driver.pick(_target(c))
+        try:
+            driver.pick(_target(c))
+        except GraspError as e:  # nothing to grasp there (a false candidate): try the next
+            result.missed.append(i)
+            log("missed", candidate=i, pixel=list(c.centre), message=str(e))
+            return None
         true = match_true_bottle(layout, tuple(c.centre))
         log("pick", candidate=i, pixel=list(c.centre), position=list(c.position))
         return Examined(
@@ -252,7 +258,10 @@ def _execute(
         order = [int(rng.integers(len(cands)))] if no_audio else list(range(len(cands)))
         ratios: list[float] = []  # what the bottles put back said (the active policy's prior)
         for k, i in enumerate(order):
-            ex = pick(i)
+            picked = pick(i)
+            if picked is None:
+                continue
+            ex = picked
             result.examined.append(ex)
             if no_audio:
                 place(ex)
@@ -268,23 +277,29 @@ def _execute(
         if no_audio:
             chosen = _random_nonempty_subset(len(cands), rng)
             for i in chosen:
-                ex = pick(i)
-                result.examined.append(ex)
-                place(ex)
+                picked = pick(i)
+                if picked is None:
+                    continue
+                result.examined.append(picked)
+                place(picked)
         else:
             for i in range(len(cands)):
-                ex = pick(i)
+                picked = pick(i)
+                if picked is None:
+                    continue
+                ex = picked
                 result.examined.append(ex)
                 if listen(ex).is_target:
                     place(ex)
                 else:
                     put_back(ex)
     else:  # exploratory: the referred bottle only
-        ex = pick(0)
-        result.examined.append(ex)
-        result.answer = bool(rng.integers(2)) if no_audio else bool(listen(ex).is_target)
-        log("answer", answer=result.answer)
-        put_back(ex)
+        picked = pick(0)
+        if picked is not None:  # a miss leaves the question unanswered (a failed task)
+            result.examined.append(picked)
+            result.answer = bool(rng.integers(2)) if no_audio else bool(listen(picked).is_target)
+            log("answer", answer=result.answer)
+            put_back(picked)
     driver.home()
 
 

@@ -27,6 +27,7 @@ from avgcli.drivers.base import (
     DriverError,
     DriverTimeout,
     Frame,
+    GraspError,
     Target,
     now,
 )
@@ -144,7 +145,10 @@ class SimDriver(Driver):
             raise DriverError("sim: the hand already holds a bottle; place or put it back first")
         if self._layout is None:
             raise DriverError("sim: no scene to pick from")
-        bottle = self._nearest(target, BOTTLE)
+        try:
+            bottle = self._nearest(target, BOTTLE)
+        except DriverError as e:  # nothing there: the hand closes on air, nothing changes
+            raise GraspError(str(e)) from None
         obj = remove_object(self._layout, bottle.id)
         assert obj.contents is not None and obj.fill is not None
         self._held = _Held(

@@ -33,7 +33,16 @@ from typing import Any, TypeVar
 import numpy as np
 
 import avgcli.drivers.ur.kinematics as kin
-from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target, now
+from avgcli.drivers.base import (
+    ActionSpec,
+    Clip,
+    Driver,
+    DriverError,
+    Frame,
+    GraspError,
+    Target,
+    now,
+)
 from avgcli.drivers.ur.arm import Arm, ArmState
 from avgcli.drivers.ur.camera import CameraPart, OpenCVCamera, ToolRender, TwinCamera
 from avgcli.drivers.ur.faults import FaultPlan, parse_faults
@@ -332,7 +341,7 @@ class URDriver(Driver):
         if not self.hand.close(s.grip_force):
             self.hand.open()
             self._run([self._plan(self._state().q, legs[0].target, "retreat after a failed grasp")])
-            raise DriverError(f"ur: grasp failed at ({x:.3f}, {y:.3f}, {z:.3f}) m: nothing held")
+            raise GraspError(f"ur: grasp failed at ({x:.3f}, {y:.3f}, {z:.3f}) m: nothing held")
         self._holding = True
         self._picked = (x, y, z)
         self._run(legs[2:])
