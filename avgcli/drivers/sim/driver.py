@@ -7,7 +7,8 @@ Options (``--driver-opt key=value``):
     preset: sound preset, ``lab`` (default) or ``clean`` (see docs/sim.md).
     render: render style, ``default``, ``clean`` (no lighting/sensor noise) or ``shift`` (test
         scenes beyond the training looks: other tables and light, motion blur, a camera off its
-        calibrated pose, occluding bottle look-alikes; docs/sim.md).
+        calibrated pose, occluding bottle look-alikes; docs/sim.md) or ``random`` (training
+        scenes with the looks varied more widely, never as far as ``shift``).
     fail_after: raise :class:`DriverError` on the N-th motion command, once (fault injection;
         later commands work, so recovery can be tested).
     timeout_after: raise :class:`DriverTimeout` on the N-th motion command, once.
@@ -59,8 +60,10 @@ class SimDriver(Driver):
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r}; choose one of {', '.join(PRESETS)}")
         self.render_style = str(self.options.get("render", "default"))
-        if self.render_style not in ("default", "clean", "shift"):
-            raise ValueError(f"render={self.render_style!r}; choose default, clean or shift")
+        if self.render_style not in ("default", "clean", "shift", "random"):
+            raise ValueError(
+                f"render={self.render_style!r}; choose default, clean, shift or random"
+            )
         self.fail_after = _opt_int(self.options, "fail_after")
         self.timeout_after = _opt_int(self.options, "timeout_after")
         self.sample_rate = 16000
@@ -135,6 +138,8 @@ class SimDriver(Driver):
             return RenderStyle.clean()
         if self.render_style == "shift":
             return RenderStyle.shift()
+        if self.render_style == "random":
+            return RenderStyle.randomised()
         return None
 
     def pick(self, target: Target) -> None:

@@ -113,6 +113,29 @@ class RenderStyle:
             distractors=(1, 3),
         )
 
+    @classmethod
+    def randomised(cls) -> RenderStyle:
+        """Training scenes with the looks varied more widely than the default (domain
+        randomisation), but never as far as :meth:`shift` and with none of its new things:
+        the same three tables, no drinks cans. Light ×0.65–1.3, stronger colour casts and
+        gradients, blur to 0.9 px, motion blur to 3 px, noise to 5 levels, JPEG in 40 % of
+        the images, the camera up to 1.5° and 1 cm off its calibrated pose."""
+        return cls(
+            brightness=(0.65, 1.3),
+            colour_temperature=0.12,
+            gradient=0.35,
+            spotlight=0.38,
+            shadow_strength=(0.2, 0.55),
+            light_elevation_deg=(40.0, 85.0),
+            blur_sigma=(0.0, 0.9),
+            motion_blur_px=(0.0, 3.0),
+            rgb_noise=(1.0, 5.0),
+            jpeg_probability=0.4,
+            jpeg_quality=(55, 95),
+            camera_tilt_deg=(0.0, 1.5),
+            camera_shift_m=(0.0, 0.01),
+        )
+
     def with_(self, **changes: object) -> RenderStyle:
         """A copy with some knobs changed."""
         return replace(self, **changes)  # type: ignore[arg-type]
