@@ -436,3 +436,26 @@ def test_shift_style_moves_the_camera_adds_lookalikes_and_keeps_default_scenes()
     assert not any(o.cls == "can" for o in plain.capture().layout.objects)  # type: ignore[union-attr]
     with pytest.raises(ValueError, match="shift"):
         SimDriver({"render": "fancy"})
+
+
+def test_random_style_varies_the_look_but_adds_nothing_from_the_shift() -> None:
+    """render=random (training-time randomisation): a different image of the same scene, the
+    same three tables, no drinks cans, deterministic for the scene."""
+    from avgcli.drivers.sim.driver import SimDriver
+    from avgcli.drivers.sim.style import TABLES, RenderStyle
+
+    assert set(RenderStyle.randomised().tables) == set(TABLES)
+    assert RenderStyle.randomised().distractors == (0, 0)
+
+    def capture(style: str) -> np.ndarray:
+        d = SimDriver({"render": style})
+        d.connect()
+        d.configure(sample_rate=16000, camera=CAM, contents=CONTENTS)
+        d.new_scene(TYPES[1], 9)
+        frame = d.capture()
+        assert frame.layout is not None
+        assert not any(o.cls == "can" for o in frame.layout.objects)
+        return frame.rgb
+
+    a = capture("random")
+    assert np.array_equal(a, capture("random")) and not np.array_equal(a, capture("default"))
