@@ -57,12 +57,27 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+class _Oracle:
+    """A grounder that knows the true layout last seen (``seen["layout"]``)."""
+
+    def __init__(self, seen: dict[str, Any]) -> None:
+        self.seen = seen
+
+    def ground(self, rgb: Any, depth: Any, text: str) -> Any:
+        from .test_task import OracleGrounder
+
+        return OracleGrounder(self.seen["layout"]).ground(rgb, depth, text)
+
+    def from_scores(self, scores: Any, j: int, parsed: Any, depth: Any, rgb: Any = None) -> Any:
+        # Table III reuses the grounding evaluation's scores; the oracle ignores them.
+        return self.ground(None, depth, parsed.text)
+
+
 def _oracle_grounding(monkeypatch: pytest.MonkeyPatch) -> None:
     """Table III with a grounder that knows the true layout (a one-epoch model finds nothing,
     and then no bottle is ever heard)."""
     from avgcli.grounding import infer, tables
 
-    from .test_task import OracleGrounder
 
     seen: dict[str, Any] = {}
     layout_from_objects = tables.layout_from_objects
@@ -71,18 +86,8 @@ def _oracle_grounding(monkeypatch: pytest.MonkeyPatch) -> None:
         seen["layout"] = layout_from_objects(*args)
         return seen["layout"]
 
-    class Oracle:
-        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
-            return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
-
-        def from_scores(
-            self, scores: Any, j: int, parsed: Any, depth: Any, rgb: Any = None
-        ) -> Any:
-            # Table III reuses the grounding evaluation's scores; the oracle ignores them.
-            return OracleGrounder(seen["layout"]).ground(None, depth, parsed.text)  # type: ignore[arg-type]
-
     monkeypatch.setattr(tables, "layout_from_objects", spy)
-    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: _Oracle(seen)))
 
 
 @pytest.mark.slow
@@ -160,7 +165,6 @@ def test_run_task_compare_runs_the_three_systems_on_the_same_episodes(
     from avgcli.drivers.sim import SimDriver
     from avgcli.grounding import infer
 
-    from .test_task import OracleGrounder
 
     seen: dict[str, Any] = {}
     capture = SimDriver.capture
@@ -170,18 +174,8 @@ def test_run_task_compare_runs_the_three_systems_on_the_same_episodes(
         seen["layout"] = frame.layout
         return frame
 
-    class Oracle:
-        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
-            return OracleGrounder(seen["layout"]).ground(rgb, depth, text)
-
-        def from_scores(
-            self, scores: Any, j: int, parsed: Any, depth: Any, rgb: Any = None
-        ) -> Any:
-            # Table III reuses the grounding evaluation's scores; the oracle ignores them.
-            return OracleGrounder(seen["layout"]).ground(None, depth, parsed.text)  # type: ignore[arg-type]
-
     monkeypatch.setattr(SimDriver, "capture", spying_capture)
-    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: Oracle()))
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: _Oracle(seen)))
     trace = tmp_path / "trace"
     out = avg(
         "run-task", "-d", str(both), "--scene", "1", "--episodes", "2", "--compare",
