@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -27,3 +29,15 @@ def paper_ds(tmp_path: Path) -> Dataset:
     folder = tmp_path / "ds"
     run_init(folder, PAPER, seed=7)
     return Dataset.open(folder)
+
+
+def avg(*args: str) -> dict[str, Any]:
+    """Run ``avg ARGS --json`` in-process; it must exit 0; its JSON object."""
+    from typer.testing import CliRunner
+
+    from avgcli.cli.main import app
+
+    result = CliRunner().invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    return json.loads(out[out.index("{") :])

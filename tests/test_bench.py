@@ -4,7 +4,6 @@ check the JSON shape, the pairing and the intervals)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -15,14 +14,9 @@ from typer.testing import CliRunner
 from avgcli.cli.main import app
 from avgcli.task.trace import read_trace
 
+from .conftest import avg
+
 runner = CliRunner()
-
-
-def avg(*args: str) -> dict[str, Any]:
-    result = runner.invoke(app, [*args, "--json"])
-    assert result.exit_code == 0, result.output
-    out = result.stdout
-    return json.loads(out[out.index("{") :])
 
 
 def _ordered(row: dict[str, Any], *keys: str) -> None:

@@ -7,7 +7,6 @@ checks that the steps fit together and that the JSON keys the issues promise are
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +17,9 @@ from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
 from avgcli.task.trace import read_trace
 
+from .conftest import avg
+
 runner = CliRunner()
-
-
-def avg(*args: str) -> dict[str, Any]:
-    result = runner.invoke(app, [*args, "--json"])
-    assert result.exit_code == 0, result.output
-    out = result.stdout
-    return json.loads(out[out.index("{") :])
 
 
 @pytest.fixture(scope="module")

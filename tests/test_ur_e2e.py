@@ -13,20 +13,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from typer.testing import CliRunner
 
-from avgcli.cli.main import app
 from avgcli.task.trace import read_trace
 
-runner = CliRunner()
+from .conftest import avg
+
 UR = ["--driver", "ur", "--driver-opt", "backend=twin"]
-
-
-def avg(*args: str) -> dict[str, Any]:
-    result = runner.invoke(app, [*args, "--json"])
-    assert result.exit_code == 0, result.output
-    out = result.stdout
-    return json.loads(out[out.index("{") :])
 
 
 @pytest.fixture(scope="module")
