@@ -20,7 +20,6 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -164,16 +163,27 @@ def prepare_fit(
     seed: int,
     train_clips: np.ndarray,
     val_clips: np.ndarray,
-    **settings: Any,
+    *,
+    device: torch.device | None = None,
+    info: dist_utils.DistInfo | None = None,
+    checkpoint: Path | None = None,
+    resume: bool = False,
+    progress: Progress | None = None,
+    label: str = "",
 ) -> FitJob:
     """The :class:`FitJob` of training on ``train_clips`` and validating on ``val_clips``:
     the training units (with the recipe's noisy copies), the validation units, and the
-    normalisation fitted on the training units. ``settings`` are :class:`FitJob`'s optional
-    fields (device, info, checkpoint, resume, progress, label)."""
+    normalisation fitted on the training units. The keywords are :class:`FitJob`'s optional
+    fields (default: CPU, no process group, no checkpoint)."""
     train = training_units(units, owner, data, train_clips, recipe, spec, seed)
     val = select_units(units, owner, data, val_clips)
     norm = Normaliser.fit(train.feats)
-    return FitJob(train, val, val_clips, data, norm, recipe, seed, **settings)
+    return FitJob(
+        train, val, val_clips, data, norm, recipe, seed,
+        device=device if device is not None else torch.device("cpu"),
+        info=info if info is not None else dist_utils.DistInfo(),
+        checkpoint=checkpoint, resume=resume, progress=progress, label=label,
+    )  # fmt: skip
 
 
 def evaluate(
