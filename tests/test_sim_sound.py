@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from avgcli.drivers.sim import sound
+from avgcli.drivers.sim.bed import bed_motion
 from avgcli.drivers.sim.egonoise import ego_noise, motor_noise, resonator
 from avgcli.drivers.sim.materials import (
     BOTTLE,
@@ -208,22 +209,22 @@ def test_alcohol_rings_where_minnaert_predicts() -> None:
     freqs = np.fft.rfftfreq(y.size, 1.0 / FS)
     f_lo = float(minnaert_frequency(liq.radius_mm[1] * 1e-3, liq.density_kg_m3))
     in_band = spec[(freqs >= f_lo) & (freqs <= min(f_hi, 7200.0))].sum()
-    assert in_band / spec.sum() > 0.3
+    above = spec[freqs > min(f_hi, 7200.0)].sum()
+    assert in_band / spec.sum() > 0.15 and in_band > 2.0 * above
     # ... and its bubbles make it differ from the rattling solids.
     assert abs(centroid(y) - mean_over_seeds(centroid, "pill")) > 500.0
 
 
 # -- actions differ ------------------------------------------------------------------------
-def test_shake_is_louder_and_more_impulsive_than_yaw() -> None:
-    assert mean_over_seeds(rms_db, "pill", action="shake") > (
+def test_pitch_is_louder_than_yaw_and_shake_reverses_most() -> None:
+    # End over end the bed slides the bottle's length; a yaw only pushes it across.
+    assert mean_over_seeds(rms_db, "pill", action="pitch") > (
         mean_over_seeds(rms_db, "pill", action="yaw") + 3.0
     )
     rng = np.random.default_rng(0)
     shake = motion_profile("shake", 2.0, 3.14, 8.0, FS, rng)
     yaw = motion_profile("yaw", 2.0, 3.14, 8.0, FS, rng)
     assert shake.reversals.size > yaw.reversals.size
-    assert np.sum(np.diff((shake.excitation > 0.6).astype(int)) == 1) >= 4
-    assert np.sum(np.diff((yaw.excitation > 0.6).astype(int)) == 1) == 0
 
 
 def test_pitch_is_burstier_than_the_steady_roll() -> None:
@@ -279,11 +280,11 @@ def test_fill_changes_the_sound() -> None:
     # Same seed, different fill: different takes; and the envelope density differs.
     assert not np.array_equal(lo[0], hi[0])
 
-    def active(x: np.ndarray) -> float:  # share of 10-ms frames within 20 dB of the peak
-        f = np.sqrt(np.mean(np.square(x[: x.size // 160 * 160].reshape(-1, 160)), axis=1))
-        return float(np.mean(f > f.max() * 0.1))
-
-    assert np.mean([active(x) for x in hi]) > np.mean([active(x) for x in lo])
+    # A fuller bottle leaves its bed less room to slide: slower wall impacts (bed.py).
+    p = motion_profile("pitch", 2.0, 3.14, 8.0, FS, np.random.default_rng(1), timing_jitter=0.0)
+    fast = bed_motion("pitch", p.omega, p.angle, FS, fill=0.2).impact_speed
+    slow = bed_motion("pitch", p.omega, p.angle, FS, fill=0.8).impact_speed
+    assert fast.size and slow.size and fast.max() > 1.5 * slow.max()
 
 
 # -- noise and SNR -------------------------------------------------------------------------

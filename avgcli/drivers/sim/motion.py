@@ -25,7 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+
+from avgcli.drivers.sim.bed import bed_excitation, bed_motion, pulse_train  # noqa: F401 (re-export)
 
 ACTIONS: tuple[str, ...] = ("yaw", "roll", "pitch", "shake")
 
@@ -54,7 +55,7 @@ KINEMATICS: dict[str, ActionKinematics] = {
     "yaw": ActionKinematics(stroke_rad=1.3, dwell_s=0.03),
     "roll": ActionKinematics(stroke_rad=4.2, dwell_s=0.03),
     "pitch": ActionKinematics(stroke_rad=1.4, dwell_s=0.05),
-    "shake": ActionKinematics(stroke_rad=0.25, dwell_s=0.0),
+    "shake": ActionKinematics(stroke_rad=0.5, dwell_s=0.0),
 }
 
 
@@ -111,48 +112,6 @@ class MotionProfile:
     def speed(self) -> np.ndarray:
         """``|omega| / angular_velocity`` in [0, ~1], float32, shape (n,)."""
         return np.abs(self.omega) / np.float32(max(self.angular_velocity, 1e-6))
-
-
-def pulse_train(
-    index: np.ndarray,
-    amplitude: np.ndarray,
-    n: int,
-    sample_rate: int,
-    attack_s: float,
-    decay_s: float,
-) -> np.ndarray:
-    """Smooth attack-decay pulses (difference of two exponentials) at given samples.
-
-    Parameters
-    ----------
-    index : np.ndarray [shape=(k,), dtype=int]
-        Pulse onsets, samples (those outside ``[0, n)`` are dropped).
-    amplitude : np.ndarray [shape=(k,)]
-        Peak height of each pulse.
-    n : int
-        Output length, samples.
-    sample_rate : int
-        Hz.
-    attack_s, decay_s : float
-        Rise and decay time constants, s (``attack_s < decay_s``).
-
-    Returns
-    -------
-    np.ndarray [shape=(n,), dtype=float64]
-        Sum of the pulses; an isolated pulse peaks at its amplitude.
-    """
-    index = np.asarray(index, dtype=np.int64)
-    amplitude = np.broadcast_to(np.asarray(amplitude, dtype=np.float64), index.shape)
-    keep = (index >= 0) & (index < n)
-    impulses = np.bincount(index[keep], weights=amplitude[keep], minlength=n)[:n]
-    ta, td = attack_s * sample_rate, decay_s * sample_rate
-    pa, pd = np.exp(-1.0 / ta), np.exp(-1.0 / td)
-    # h[m] = pd**m - pa**m peaks at m* = ln(td / ta) ta td / (td - ta): normalise to 1.
-    m_peak = np.log(td / ta) * ta * td / (td - ta)
-    peak = np.exp(-m_peak / td) - np.exp(-m_peak / ta)
-    # 1 / (1 - pd z^-1) - 1 / (1 - pa z^-1) as one second-order filter.
-    out = lfilter([0.0, pd - pa], np.convolve([1.0, -pd], [1.0, -pa]), impulses)
-    return out / peak
 
 
 def _wobble(n: int, sample_rate: int, rng: np.random.Generator, rate_hz: float) -> np.ndarray:
@@ -249,6 +208,7 @@ def motion_profile(
     *,
     timing_jitter: float = 0.06,
     omega: np.ndarray | None = None,
+    fill: float = 0.5,
 ) -> MotionProfile:
     """The wrist motion of one take and the excitation it gives the bottle's contents.
 
@@ -274,6 +234,8 @@ def motion_profile(
         An executed signed wrist angular velocity, rad/s, on the clip's samples (a robot's
         reported joint speed, resampled): used instead of the drawn strokes, which are then
         the runs of one sign (:func:`strokes_of`). None draws them (the simulator).
+    fill : float in (0, 1)
+        Fill fraction of the bottle (how far its bed can slide, :func:`bed.bed_motion`).
 
     Returns
     -------
@@ -307,48 +269,15 @@ def motion_profile(
     np.subtract(omega[1:], omega[:-1], out=alpha[1:])
     alpha *= f32(fs)
     angle = np.cumsum(omega) * f32(1.0 / fs)
-    speed = np.abs(omega) * f32(1.0 / angular_velocity)
     k = len(starts)
-    # Reversals: the grains keep moving while the bottle decelerates to zero at the end of
-    # every stroke and hit the wall; starting from rest they only lag (half an impact).
+    # Reversals: the first stroke's start and every stroke's end (velocity through zero).
     rev_index = np.asarray([starts[0], *ends] if k else [], dtype=np.int64)
-    rev_amp = np.ones(rev_index.size)
-    if k:
-        rev_amp[0], rev_amp[-1] = 0.5, 0.7
-    rev_amp = rev_amp * np.exp(0.15 * rng.standard_normal(rev_index.size))
+    # One bed model for every action (bed.py): the executed motion and the rig's geometry
+    # decide how hard the contents are driven.
     wobble = _wobble(n, fs, rng, rate_hz=4.0)
-
-    if action == "yaw":
-        # Sliding friction grows with speed; weak, smeared impacts at the reversals.
-        drive = speed * (f32(0.3) + f32(0.06) * wobble)
-        drive += np.clip(np.abs(alpha) * f32(0.1 / angular_acceleration), 0.0, 0.1)
-        drive += pulse_train(rev_index, 0.4 * rev_amp, n, fs, 0.008, 0.05)
-    elif action == "roll":
-        # Rolling regime: a continuous avalanche layer while the bottle turns.
-        drive = speed * (f32(0.5) + f32(0.1) * wobble)
-        drive += pulse_train(rev_index, 0.15 * rev_amp, n, fs, 0.01, 0.06)
-    elif action == "pitch":
-        # The grains rest until the tilt passes the angle of repose beyond the stroke's
-        # middle, then slide (burst) and hit the far end of the bottle (impact).
-        drive = speed * (f32(0.2) + f32(0.04) * wobble)
-        slide_at, hit_at = [], []
-        for i0, i1 in zip(starts, ends, strict=True):
-            travel = np.abs(angle[i0:i1] - angle[i0])
-            repose = 0.2 * max(1.0 + 3.0 * jitter * rng.standard_normal(), 0.3)
-            past = np.flatnonzero(travel >= 0.5 * travel[-1] + repose)
-            onset = i0 + int(past[0]) if past.size else i1
-            slide_at.append(onset)
-            hit_at.append(onset + round(rng.uniform(0.09, 0.17) * fs))
-        m = len(slide_at)
-        strength = np.exp(0.2 * rng.standard_normal(m))
-        drive += pulse_train(np.asarray(slide_at), 0.6 * strength, n, fs, 0.03, 0.08)
-        drive += pulse_train(np.asarray(hit_at), 0.95 * strength, n, fs, 0.003, 0.03)
-    else:  # shake
-        # The bottle is at full acceleration throughout (triangular strokes): the grains
-        # bounce all along, and the whole cloud hits the wall at each reversal.
-        drive = (omega != 0.0) * (f32(0.3) + f32(0.05) * wobble)
-        drive += pulse_train(rev_index, 1.0 * rev_amp, n, fs, 0.003, 0.04)
-    excitation = np.clip(drive, 0.0, 1.0).astype(f32)
+    bed = bed_motion(action, omega, angle, fs, fill=fill,
+                     repose_jitter=3.0 * jitter * rng.standard_normal())
+    excitation = bed_excitation(bed, n, fs, rng, fluctuation=wobble)
 
     return MotionProfile(
         action=action,

@@ -296,7 +296,7 @@ def synthesize_parts(
     variation = draw_variation(model, preset, np.random.default_rng(seed), rng)
     profile = motion_profile(
         action, duration_s, angular_velocity, angular_acceleration, fs, rng,
-        timing_jitter=preset.timing_jitter, omega=wrist_omega,
+        timing_jitter=preset.timing_jitter, omega=wrist_omega, fill=fill,
     )
     # 3. The contents' sound, 4. through the microphone.
     x = content_sound(model, profile, fill, variation, preset, rng)
