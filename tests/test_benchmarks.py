@@ -31,6 +31,7 @@ SCRIPTS: dict[str, list[str]] = {
     "grounding.py": ["--tiny", "--json"],
     "record_speed.py": ["--takes", "1"],
     "ur_twin_vs_sim.py": ["-d", "{sds}", "--episodes", "1"],
+    "sim_actions.py": ["--takes", "1"],
     "sim_cell_snr.py": ["--bottles", "1", "--contents", "hawthorn"],
     "sim_scenes_figure.py": ["--out", "{tmp}/sim_scenes.png"],
     "sim_spectrograms.py": ["--out", "{tmp}/sim_spectrograms.png"],

@@ -4,17 +4,17 @@ An action is a sequence of back-and-forth *strokes* of the wrist joint, each a t
 velocity profile limited by the commanded peak angular velocity (paper: 3.14 rad/s) and
 angular acceleration (8 rad/s^2). Besides the kinematics, a profile carries an
 ``excitation`` in [0, 1]: how strongly the motion drives the bottle contents at each
-sample. It is the PhISEM "shake energy" input of :mod:`avgcli.drivers.sim.sound`, and its
-shape is what makes the actions sound different:
+sample, the PhISEM "shake energy" input of :mod:`avgcli.drivers.sim.sound`. It comes from
+one granular-bed model for every action (:mod:`avgcli.drivers.sim.bed`): what makes the
+actions sound different is only which joint turns, the bottle's lever arm and the executed
+motion:
 
-* ``yaw``   back-and-forth rotation about the vertical axis: the grains mostly slide on the
-  bottom; weak, smeared impacts at the reversals.
-* ``roll``  rotation about the bottle's own axis: the grains tumble continuously (rolling
-  regime of a rotating drum), a steady stream of collisions while the bottle turns.
-* ``pitch`` end-over-end tilting: after each reversal, once the tilt passes the angle of
-  repose, the grains avalanche along the bottle and hit its end: bursty impacts.
-* ``shake`` short, fast strokes: the grain cloud keeps flying when the bottle reverses and
-  hits the wall: strong periodic impacts at every reversal.
+* ``yaw``   wrist 2, about the vertical axis: the bed slides across the lying bottle.
+* ``roll``  wrist 3, about the bottle's own axis: a rotating drum, a steady avalanche.
+* ``pitch`` wrist 1, end over end (+-0.7 rad): the bed slides the bottle's length and hits
+  its end, hard.
+* ``shake`` wrist 1, short strokes that never reach the commanded speed at 8 rad/s^2: more,
+  softer end-wall impacts.
 
 Take-to-take variation (stroke amplitude, dwell, lead-in, angle of repose, wobble) comes
 from the caller's ``rng``; the same generator state gives the same profile.
@@ -48,9 +48,9 @@ class ActionKinematics:
 
 
 #: Stroke patterns (a 2-s take holds two yaw or pitch strokes, one long roll turn of
-#: ~240 degrees, five shake strokes). Shake uses short strokes: with 8 rad/s^2 a 0.25-rad
-#: stroke is a triangular profile of ~0.35 s peaking at ~1.4 rad/s (the acceleration
-#: limit rules).
+#: ~240 degrees, three shake strokes). Shake uses short strokes: with 8 rad/s^2 a 0.5-rad
+#: stroke is a triangular profile of ~0.5 s peaking at ~2.0 rad/s (the acceleration limit
+#: rules). A shorter one would tilt the bottle less than the bed's friction angle (bed.py).
 KINEMATICS: dict[str, ActionKinematics] = {
     "yaw": ActionKinematics(stroke_rad=1.3, dwell_s=0.03),
     "roll": ActionKinematics(stroke_rad=4.2, dwell_s=0.03),
