@@ -439,23 +439,42 @@ def test_shift_style_moves_the_camera_adds_lookalikes_and_keeps_default_scenes()
 
 
 def test_random_style_varies_the_look_but_adds_nothing_from_the_shift() -> None:
-    """render=random (training-time randomisation): a different image of the same scene, the
-    same three tables, no drinks cans, deterministic for the scene."""
+    """render=random (training-time randomisation): a different image of the same scene, its
+    own tables and look-alikes (jars) but none of the shift's (tile, slate, drinks cans),
+    deterministic for the scene."""
     from avgcli.drivers.sim.driver import SimDriver
-    from avgcli.drivers.sim.style import TABLES, RenderStyle
+    from avgcli.drivers.sim.style import RANDOM_TABLES, SHIFT_TABLES, TABLES, RenderStyle
 
-    assert set(RenderStyle.randomised().tables) == set(TABLES)
-    assert RenderStyle.randomised().distractors == (0, 0)
+    style = RenderStyle.randomised()
+    assert set(style.tables) == set(TABLES + RANDOM_TABLES)
+    assert not set(style.tables) & set(SHIFT_TABLES) and not set(RANDOM_TABLES) & set(TABLES)
+    assert style.distractor_kind == "jar" and style.distractors == (0, 2)
+    assert style.min_bottle_visible is not None
+    assert style.min_bottle_visible > RenderStyle.shift().min_bottle_visible  # type: ignore[operator]
 
-    def capture(style: str) -> np.ndarray:
+    def capture(style: str, seed: int = 9) -> tuple[np.ndarray, Layout]:
         d = SimDriver({"render": style})
         d.connect()
         d.configure(sample_rate=16000, camera=CAM, contents=CONTENTS)
-        d.new_scene(TYPES[1], 9)
+        d.new_scene(TYPES[1], seed)
         frame = d.capture()
         assert frame.layout is not None
         assert not any(o.cls == "can" for o in frame.layout.objects)
-        return frame.rgb
+        return frame.rgb, frame.layout
 
-    a = capture("random")
-    assert np.array_equal(a, capture("random")) and not np.array_equal(a, capture("default"))
+    a = capture("random")[0]
+    assert np.array_equal(a, capture("random")[0]) and not np.array_equal(a, capture("default")[0])
+    jars = [o for seed in range(12) for o in capture("random", seed)[1].objects if o.cls == "jar"]
+    assert jars and not any(j.referable for j in jars)
+    assert all(o.cls != "jar" for o in capture("default")[1].objects)
+
+
+def test_training_only_tables_render() -> None:
+    from avgcli.drivers.sim.style import RANDOM_TABLES, RenderStyle
+    from avgcli.drivers.sim.textures import table_texture
+
+    for kind in RANDOM_TABLES:
+        img = table_texture(kind, np.random.default_rng(0), 64, 80, RenderStyle.randomised())
+        assert img.shape == (64, 80, 3) and np.isfinite(img).all()
+        assert 0.0 <= float(img.min()) and float(img.max()) <= 255.0 * 1.4
+        assert float(img.std()) > 1.0  # textured, not flat

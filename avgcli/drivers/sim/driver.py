@@ -104,9 +104,11 @@ class SimDriver(Driver):
         rng = np.random.default_rng(self._scene_seed)
         style = self._style()
         extra: dict[str, Any] = {}
-        if style is not None and style.distractors[1] > 0:  # the shifted style only
+        if style is not None and style.distractors[1] > 0:  # the shifted and random styles
             lo, hi = style.distractors
-            extra = {"distractors": int(rng.integers(lo, hi + 1)), "min_bottle_visible": 0.6}
+            extra = {"distractors": int(rng.integers(lo, hi + 1)),
+                     "distractor_kind": style.distractor_kind,
+                     "min_bottle_visible": style.min_bottle_visible}
         self._layout = sample_layout(scene_type, self.camera, self.contents, rng, **extra)
         self._layout.seed = seed
         self._held = None

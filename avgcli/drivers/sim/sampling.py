@@ -43,6 +43,11 @@ _COLOURS: dict[str, tuple[str, ...]] = {
     "tape": ("beige", "clear", "silver"),
     "sponge": ("yellow",),
 }
+#: Colours of the bottle look-alikes (``sample_layout(distractors=...)``), by kind.
+DISTRACTOR_COLOURS: dict[str, tuple[str, ...]] = {
+    "can": ("silver", "red", "white"),
+    "jar": ("white", "clear", "brown", "beige"),
+}
 _CLEARANCE = (0.006, 0.03)  # gap between neighbours on the table, metres (min, typical max)
 _GRID_RES = 0.0025  # occupancy grid cell, metres
 _IMAGE_MARGIN_PX = 2.0
@@ -373,6 +378,7 @@ def sample_layout(
     *,
     distractors: int = 0,
     min_bottle_visible: float | None = None,
+    distractor_kind: str = "can",
 ) -> Layout:
     """Draw one scene of ``scene_type`` on the table seen by ``camera``.
 
@@ -386,9 +392,10 @@ def sample_layout(
         contents: content names to draw the bottles' hidden contents from.
         rng: the only source of randomness (same state -> same layout).
         fill_range: bottles' fill fractions are uniform in this range.
-        distractors: drinks cans (``distractor_<k>``, not referable) placed just beside
-            random bottles, bottle look-alikes for the shifted test style; 0 draws nothing, so
-            the default scenes stay as they were.
+        distractors: bottle look-alikes (``distractor_<k>``, not referable) placed just
+            beside random bottles; 0 draws nothing, so the default scenes stay as they were.
+        distractor_kind: ``"can"`` (drinks cans, the shifted test style) or ``"jar"``
+            (lidded jars, the randomised training style).
         min_bottle_visible: the least visible fraction a bottle may keep (default 0.85);
             lower lets neighbours hide more of it.
 
@@ -460,8 +467,9 @@ def sample_layout(
             ok = _place_uniform(b, item)
         cans = []
         for k in range(distractors if ok else 0):
-            can = _new("can", f"distractor_{k}", rng, referable=False,
-                       colour=("silver", "red", "white")[int(rng.integers(3))])
+            colours = DISTRACTOR_COLOURS[distractor_kind]
+            can = _new(distractor_kind, f"distractor_{k}", rng, referable=False,
+                       colour=colours[int(rng.integers(len(colours)))])
             near = bottles[int(rng.integers(len(bottles)))] if bottles else None
             placed = near is not None and near in b.objects and _place_near(b, can, near)
             if placed or _place_uniform(b, can):

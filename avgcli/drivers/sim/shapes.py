@@ -43,6 +43,7 @@ SIZES: dict[str, tuple[float, float, float]] = {
     "tape": (0.096, 0.096, 0.025),
     "sponge": (0.10, 0.07, 0.030),
     "can": (0.066, 0.066, 0.122),  # a drinks can: the shifted style's bottle look-alike
+    "jar": (0.075, 0.075, 0.085),  # a squat lidded jar: the randomised training look-alike
     "_generic": (0.10, 0.08, 0.050),
 }
 
@@ -177,6 +178,12 @@ def _parts_cached(cls: str, length: float, width: float, height: float) -> tuple
             _prism("body", _circle(r), 0.0, 0.93 * h),
             Part("neck", _circle(r), _circle(0.82 * r), 0.93 * h, h),
             _flat("lid", _circle(0.8 * r), h, holes=(_circle(0.12 * r, cx=0.45 * r),)),
+        )
+    if cls == "jar":
+        r = wy / 2
+        return (
+            _prism("body", _circle(r), 0.0, 0.82 * h),
+            _prism("lid", _circle(1.03 * r), 0.82 * h, h),
         )
     if cls == "box":
         return (

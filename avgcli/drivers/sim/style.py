@@ -14,6 +14,8 @@ import numpy as np
 TABLES = ("wood", "cloth", "laminate")
 #: Tables that only the shifted test style draws (never seen in training).
 SHIFT_TABLES = ("tile", "slate")
+#: Extra tables of the randomised training style (never drawn by default or shifted scenes).
+RANDOM_TABLES = ("painted", "cork")
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,11 @@ class RenderStyle:
         camera_tilt_deg: the capturing camera's rotation away from its calibrated pose, degrees
             (applied by the simulator driver; boxes follow the real, shifted camera).
         camera_shift_m: the capturing camera's offset from its calibrated position, metres.
-        distractors: how many bottle look-alikes (drinks cans) stand near the bottles.
+        distractors: how many bottle look-alikes stand near the bottles.
+        distractor_kind: which look-alike: ``"can"`` (drinks cans, the shifted test style's)
+            or ``"jar"`` (squat lidded jars, the randomised training style's).
+        min_bottle_visible: the least visible fraction a bottle may keep (neighbours and
+            look-alikes may hide the rest); None keeps the sampler's default, 0.85.
     """
 
     tables: tuple[str, ...] = TABLES
@@ -77,6 +83,8 @@ class RenderStyle:
     camera_tilt_deg: tuple[float, float] = (0.0, 0.0)
     camera_shift_m: tuple[float, float] = (0.0, 0.0)
     distractors: tuple[int, int] = (0, 0)
+    distractor_kind: str = "can"
+    min_bottle_visible: float | None = None
 
     @classmethod
     def clean(cls) -> RenderStyle:
@@ -111,16 +119,21 @@ class RenderStyle:
             camera_tilt_deg=(1.0, 3.0),
             camera_shift_m=(0.005, 0.02),
             distractors=(1, 3),
+            distractor_kind="can",
+            min_bottle_visible=0.6,
         )
 
     @classmethod
     def randomised(cls) -> RenderStyle:
         """Training scenes with the looks varied more widely than the default (domain
-        randomisation), but never as far as :meth:`shift` and with none of its new things:
-        the same three tables, no drinks cans. Light ×0.65–1.3, stronger colour casts and
-        gradients, blur to 0.9 px, motion blur to 3 px, noise to 5 levels, JPEG in 40 % of
-        the images, the camera up to 1.5° and 1 cm off its calibrated pose."""
+        randomisation), but never as far as :meth:`shift` and with none of its new things
+        (no tile or slate table, no drinks cans): the three default tables plus painted and
+        cork ones, 0-2 lidded jars beside the bottles (look-alikes that are not bottles, and
+        not the shift's cans), bottles at least 75 % visible. Light ×0.65–1.3, stronger colour
+        casts and gradients, blur to 0.9 px, motion blur to 3 px, noise to 5 levels, JPEG in
+        40 % of the images, the camera up to 1.5° and 1 cm off its calibrated pose."""
         return cls(
+            tables=TABLES + RANDOM_TABLES,
             brightness=(0.65, 1.3),
             colour_temperature=0.12,
             gradient=0.35,
@@ -134,6 +147,9 @@ class RenderStyle:
             jpeg_quality=(55, 95),
             camera_tilt_deg=(0.0, 1.5),
             camera_shift_m=(0.0, 0.01),
+            distractors=(0, 2),
+            distractor_kind="jar",
+            min_bottle_visible=0.75,
         )
 
     def with_(self, **changes: object) -> RenderStyle:

@@ -1,4 +1,4 @@
-"""Procedural table textures (wood, cloth, laminate) and deterministic noise banks.
+"""Procedural table textures (wood, cloth, laminate; tile, slate; painted, cork) and noise banks.
 
 Textures are cached per (kind, variant, size) and cropped, turned and tinted per scene; the
 noise banks are white noise sliced at a random offset per image (cheaper than drawing it).
@@ -11,7 +11,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from avgcli.drivers.sim.style import SHIFT_TABLES, TABLES, RenderStyle
+from avgcli.drivers.sim.style import RANDOM_TABLES, SHIFT_TABLES, TABLES, RenderStyle
 
 # --- table textures ------------------------------------------------------------------------
 _TABLE_COLOURS: dict[str, list[tuple[int, int, int]]] = {
@@ -20,6 +20,9 @@ _TABLE_COLOURS: dict[str, list[tuple[int, int, int]]] = {
     "laminate": [(226, 226, 220), (192, 194, 196), (214, 204, 184), (168, 170, 172)],
     "tile": [(232, 228, 218), (150, 170, 186), (196, 110, 84), (92, 96, 104)],
     "slate": [(64, 66, 72), (88, 84, 80), (46, 52, 60)],
+    "painted": [(176, 58, 52), (66, 110, 160), (92, 140, 88), (216, 188, 80), (120, 96, 150),
+                (236, 236, 232)],
+    "cork": [(178, 134, 90), (160, 116, 76), (196, 156, 112)],
 }
 _TABLE_CONTRAST: dict[str, tuple[float, float, float]] = {
     "wood": (1.0, 1.15, 1.45),
@@ -27,6 +30,8 @@ _TABLE_CONTRAST: dict[str, tuple[float, float, float]] = {
     "laminate": (1.0, 1.0, 1.0),
     "tile": (1.0, 1.0, 1.0),
     "slate": (1.0, 1.05, 1.1),
+    "painted": (1.0, 1.0, 1.0),
+    "cork": (1.0, 1.1, 1.3),
 }
 _VARIANTS = 3
 
@@ -39,7 +44,8 @@ def _smooth_noise(rs: np.random.Generator, size: int, cells: tuple[int, int]) ->
 @lru_cache(maxsize=32)
 def _pattern(kind: str, variant: int, size: int) -> np.ndarray:
     """A table brightness pattern ``(size, size)`` float32 around 1 (deterministic, cached)."""
-    rs = np.random.default_rng(9173 + 101 * variant + 7 * (TABLES + SHIFT_TABLES).index(kind))
+    rs = np.random.default_rng(
+        9173 + 101 * variant + 7 * (TABLES + SHIFT_TABLES + RANDOM_TABLES).index(kind))
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
     if kind == "wood":
         plank = float(rs.uniform(44, 70))
@@ -77,6 +83,16 @@ def _pattern(kind: str, variant: int, size: int) -> np.ndarray:
         veins = np.abs(np.sin(_smooth_noise(rs, size, (4, 4)) * 6.0))
         fine = rs.standard_normal((size, size)).astype(np.float32)
         p = 1.0 + 0.12 * (1.0 - veins) + 0.06 * fine + 0.05 * _smooth_noise(rs, size, (16, 16))
+    elif kind == "painted":  # painted board: brush strokes along one axis, a few scuffs
+        strokes = cv2.resize(rs.standard_normal((size, size // 16)).astype(np.float32),
+                             (size, size), interpolation=cv2.INTER_LINEAR)
+        scuffs = (rs.random((size, size)) < 0.002).astype(np.float32)
+        scuffs = np.asarray(cv2.GaussianBlur(scuffs, (0, 0), 1.5), dtype=np.float32)
+        p = 1.0 + 0.03 * strokes + 0.02 * _smooth_noise(rs, size, (6, 6)) + 2.0 * scuffs
+    elif kind == "cork":  # granules: dense blotches of two tones
+        blot = np.asarray(cv2.GaussianBlur(rs.standard_normal((size, size)).astype(np.float32),
+                                           (0, 0), 1.6), dtype=np.float32)
+        p = 1.0 + 0.35 * blot + 0.04 * _smooth_noise(rs, size, (10, 10))
     else:  # laminate
         mottle = _smooth_noise(rs, size, (5, 5))
         fine = rs.standard_normal((size, size)).astype(np.float32)
