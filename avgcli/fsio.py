@@ -117,6 +117,21 @@ def atomic_path(path: Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
+def claim_folder(parent: Path, name: str) -> Path:
+    """Create and return a new folder ``parent/name``, or ``name-2``, ``name-3``, ... when
+    that exists: two runs started in the same second (two shell scripts at once) never
+    share one. The creation is the claim (``mkdir`` fails on an existing folder)."""
+    parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        path = parent / (name if k == 1 else f"{name}-{k}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"{parent}: no free folder name for {name!r}")
+
+
 def remove_stale_temps(folder: Path, min_age_s: float = 0.0) -> int:
     """Delete temp files left by an interrupted writer under ``folder``; returns the count.
 

@@ -426,3 +426,16 @@ def test_import_refuses_a_real_recording_cut_short(tmp_path: Path) -> None:
     line = one_error_line(_import(tmp_path / "ds", src))
     assert str(cut) in line and "truncated" in line
     assert not (tmp_path / "ds").exists()
+
+
+def test_two_runs_in_the_same_second_get_their_own_trace_folders(tmp_path: Path) -> None:
+    """Two `avg run-task` started at once by two shell scripts once wrote one trace.jsonl."""
+    from avgcli.fsio import claim_folder
+
+    a = claim_folder(tmp_path / "traces", "20261216-182856-compare")
+    b = claim_folder(tmp_path / "traces", "20261216-182856-compare")
+    c = claim_folder(tmp_path / "traces", "20261216-182856-compare")
+    assert [p.name for p in (a, b, c)] == [
+        "20261216-182856-compare", "20261216-182856-compare-2", "20261216-182856-compare-3"
+    ]
+    assert all(p.is_dir() and not any(p.iterdir()) for p in (a, b, c))

@@ -21,6 +21,7 @@ import numpy as np
 from avgcli.drivers.base import ActionSpec, Driver, DriverError
 from avgcli.drivers.registry import driver_for
 from avgcli.errors import UsageError, unknown
+from avgcli.fsio import claim_folder
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Manifest
 from avgcli.pipeline.models import model_dir
@@ -208,8 +209,8 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
     driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    folder = (
-        cfg.trace_dir or ds.root / "traces" / f"{stamp}-{'compare' if cfg.compare else cfg.policy}"
+    folder = cfg.trace_dir or claim_folder(
+        ds.root / "traces", f"{stamp}-{'compare' if cfg.compare else cfg.policy}"
     )
     actions = {
         a.name: ActionSpec(a.name, a.angular_velocity, a.angular_acceleration, a.duration)
