@@ -93,8 +93,9 @@ demo: $(STAMP)
 	@echo "== train-audio (paper, best) and Table I in the background; train-grounding here"
 	@$(call beside,audio,$(AUDIO_LANE),$(AVG) train-grounding -d $(DEMO) $(GEPOCHS))
 	@echo "== online runs (scenes 1, 2; systems paper, no-audio, ours) in the background;"
-	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips)"
-	@$(call beside,online,$(ONLINE_LANE),$(AVG) eval-offline -d $(DEMO) --compare --report $(REPORT) $(EVAL))
+	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips),"
+	@echo "== and the grounding under the shifted look (--shift)"
+	@$(call beside,online,$(ONLINE_LANE),$(AVG) eval-offline -d $(DEMO) --compare --shift --report $(REPORT) $(EVAL))
 	@echo "report: $(REPORT)/report.md"
 
 clean-demo:

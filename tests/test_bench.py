@@ -212,6 +212,9 @@ def test_compare_names_the_missing_recipe(both: Path, tmp_path: Path) -> None:
         (["eval-offline", "--paper-model", "x"], "goes with --compare"),
         (["eval-offline", "--bench-seed", "3"], "go with --bench"),
         (["eval-offline", "--bench", "--bench-scale", "0"], "at least 1"),
+        (["eval-offline", "--shift-seed", "3"], "goes with --shift"),
+        (["eval-offline", "--shift", "--audio-only"], "does not go with"),
+        (["eval-offline", "--shift", "--scene", "1"], "does not go with"),
         (["run-task", "-k", "1", "--paper-model", "x"], "goes with --compare"),
     ],
 )
@@ -312,3 +315,41 @@ def test_eval_offline_bench_seed_makes_a_second_set(both: Path) -> None:
     assert out["bench"]["seed"] == 1234 and out["bench"]["dataset"] == str(both / "bench-seed1234")
     _ordered(out["bench"]["compare"]["best"]["average"], "all")
     assert "table3_compare" not in out["bench"]
+
+
+@pytest.mark.slow
+def test_eval_offline_shift_scores_grounding_on_the_shifted_look(
+    both: Path, tmp_path: Path
+) -> None:
+    """Issue 12 §3: the same grounding model on the test split and on fresh shifted-look test
+    scenes, side by side with the drop, recorded once into DATASET/shift/."""
+    import json
+
+    from avgcli.manifest.io import Dataset
+
+    out = avg("eval-offline", "-d", str(both), "--grounding-only", "--shift",
+              "--report", str(tmp_path / "rep"))
+    sh, own = out["shift"], out["grounding"]
+    folder = Path(sh["dataset"])
+    assert folder == both / "shift" and sh["render"] == "shift"
+    shifted = Dataset.open(folder)
+    own_ds = Dataset.open(both)
+    test = [r for r in own_ds.manifest.recordings if r.kind == "scene" and r.split == "test"]
+    assert len([r for r in shifted.manifest.recordings if r.kind == "scene"]) == len(test)
+    assert sh["seed"] not in (own_ds.manifest.provenance.seed,)
+    assert sh["unshifted"]["tra"] == own["tra"] and set(sh["tra"]) == set(own["tra"])
+    for k, x in sh["tra"].items():
+        assert sh["drop"][k] == pytest.approx(own["tra"][k] - x, abs=1e-3)
+        low, high = sh["tra_ci"][k]
+        assert low <= x <= high
+    assert sh["drop_all"] == pytest.approx(own["tra_all"] - sh["tra_all"], abs=1e-3)
+    # The scenes were drawn with the shifted style: look-alike cans among the objects.
+    sidecars = list((folder / "raw" / "scenes").rglob("*.json"))
+    assert sidecars and any('"can"' in p.read_text() for p in sidecars)
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Grounding under a domain shift" in md and "TRA, shifted look" in md
+    stamp = json.loads((folder / "bench.json").read_text())
+    assert stamp["built"] and stamp["render"] == "shift"
+    again = avg("eval-offline", "-d", str(both), "--grounding-only", "--shift",
+                "--report", str(tmp_path / "rep2"))
+    assert again["shift"]["tra"] == sh["tra"]  # the set is reused, not recorded anew

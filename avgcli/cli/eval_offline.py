@@ -94,6 +94,21 @@ def command(
             "(default: one derived from the data set's seed, in DATASET/bench/).",
         ),
     ] = None,
+    shift: Annotated[
+        bool,
+        typer.Option(
+            "--shift",
+            help="Also score the grounding model on test scenes of the shifted look "
+            "(render=shift: other tables, light, blur, camera pose, look-alike cans), recorded "
+            "from a fresh seed into DATASET/shift/ on the first run; prints the drop per scene "
+            "type (docs/sim.md). Simulator data sets only.",
+        ),
+    ] = False,
+    shift_seed: Annotated[
+        int | None,
+        typer.Option("--shift-seed", help="--shift: another shift set from this seed, in "
+                     "DATASET/shift-seedN/."),
+    ] = None,
     phrasings: Annotated[
         Path | None,
         typer.Option(
@@ -140,6 +155,8 @@ def command(
             bench_scale=bench_scale,
             bench_seed=bench_seed,
             phrasings=phrasings,
+            shift=shift,
+            shift_seed=shift_seed,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):
             fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)

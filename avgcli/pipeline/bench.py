@@ -36,18 +36,27 @@ from avgcli.tables import read_table
 
 Progress = Callable[[int, int, str], None]
 BENCH_DIR = "bench"
+SHIFT_DIR = "shift"
 STAMP = "bench.json"
+#: The looks a derived test set can be recorded in: ``None`` the data set's own (the bench
+#: set), ``"shift"`` the domain-shifted test style (``--driver-opt render=shift``, docs/sim.md).
+LOOKS = (None, "shift")
 
 
-def bench_folder(parent: Dataset, seed: int | None = None) -> Path:
-    """``DATASET/bench`` for the default seed, ``DATASET/bench-seed<N>`` for ``--bench-seed N``."""
-    return parent.root / (BENCH_DIR if seed is None else f"{BENCH_DIR}-seed{seed}")
+def bench_folder(parent: Dataset, seed: int | None = None, look: str | None = None) -> Path:
+    """``DATASET/bench`` for the default seed, ``DATASET/bench-seed<N>`` for ``--bench-seed N``;
+    ``DATASET/shift[-seed<N>]`` for the shifted look."""
+    base = BENCH_DIR if look is None else SHIFT_DIR
+    return parent.root / (base if seed is None else f"{base}-seed{seed}")
 
 
-def bench_plan(parent: Dataset, scale: int, seed: int | None = None) -> dict[str, Any]:
+def bench_plan(
+    parent: Dataset, scale: int, seed: int | None = None, look: str | None = None
+) -> dict[str, Any]:
     """What the bench set holds: ``{"scale", "seed", "takes", "scenes": {type: n},
     "instructions": {itype: n}}``, ``scale`` times the parent's test split, from ``seed``
-    (default ``stable_seed(parent seed, "bench")``)."""
+    (default ``stable_seed(parent seed, "bench")``, or ``"shift"`` for the shifted look, which
+    also adds ``"render": "shift"`` and records no audio)."""
     if scale < 1:
         raise UsageError(f"--bench-scale {scale} must be at least 1")
     m = parent.manifest
@@ -76,21 +85,27 @@ def bench_plan(parent: Dataset, scale: int, seed: int | None = None) -> dict[str
             k for k, s in zip(t["type"], t["split"], strict=True) if s == "test"
         ).items():
             instructions[str(kind)] = scale * n
-    return {
+    plan: dict[str, Any] = {
         "scale": scale,
         "parent_seed": m.provenance.seed,
-        "seed": stable_seed(m.provenance.seed, "bench") if seed is None else seed,
+        "seed": stable_seed(m.provenance.seed, look or "bench") if seed is None else seed,
         "takes": scale * per_content,
         "scenes": {str(k): v for k, v in sorted(scenes.items())},
         "instructions": instructions,
     }
+    if look is not None:
+        plan["render"] = look
+    return plan
 
 
 def _bench_manifest(m: Manifest, plan: dict[str, Any]) -> Manifest:
     b = m.model_copy(deep=True)
-    b.name = f"{m.name}-bench"
+    look = plan.get("render")
+    b.name = f"{m.name}-{look or 'bench'}"
     b.description = (
-        f"Bench test set of {m.name}: {plan['scale']}x its test split from seed {plan['seed']}."
+        f"{'Shifted-look' if look else 'Bench'} test set of {m.name}: {plan['scale']}x its "
+        f"test split from seed {plan['seed']}"
+        + (f", scenes recorded with --driver-opt render={look}." if look else ".")
     )
     b.active_models, b.models, b.recordings, b.tables = {}, {}, [], {}
     b.protocol.takes = plan["takes"]
@@ -105,7 +120,7 @@ def _bench_manifest(m: Manifest, plan: dict[str, Any]) -> Manifest:
 
 
 def check_bench(
-    parent: Dataset, scale: int, seed: int | None = None
+    parent: Dataset, scale: int, seed: int | None = None, look: str | None = None
 ) -> tuple[dict[str, Any], bool]:
     """``(plan, built)``: the bench plan and whether its folder already holds it, built.
 
@@ -113,8 +128,8 @@ def check_bench(
         UsageError: bad ``scale`` or ``seed``, or the folder holds another bench set (made with
             another scale or from other test splits) or something else.
     """
-    plan = bench_plan(parent, scale, seed)
-    folder = bench_folder(parent, seed)
+    plan = bench_plan(parent, scale, seed, look)
+    folder = bench_folder(parent, seed, look)
     stamp = folder / STAMP
     if stamp.is_file():
         old = json.loads(stamp.read_text())
@@ -130,7 +145,8 @@ def check_bench(
 
 
 def prepare_bench(
-    parent: Dataset, scale: int, progress: Progress | None = None, seed: int | None = None
+    parent: Dataset, scale: int, progress: Progress | None = None, seed: int | None = None,
+    look: str | None = None,
 ) -> Dataset:
     """The bench data set of ``parent`` (recorded and built on the first call).
 
@@ -141,8 +157,8 @@ def prepare_bench(
     from avgcli.pipeline.build_dataset import BuildDatasetConfig, run_build_dataset
     from avgcli.pipeline.record import RecordConfig, run_record
 
-    plan, built = check_bench(parent, scale, seed)
-    folder = bench_folder(parent, seed)
+    plan, built = check_bench(parent, scale, seed, look)
+    folder = bench_folder(parent, seed, look)
     stamp = folder / STAMP
     if built:
         return Dataset.open(folder)
@@ -151,10 +167,13 @@ def prepare_bench(
         save_manifest(folder, _bench_manifest(load_manifest(parent.root), plan))
     atomic_write_json(stamp, {**plan, "built": False})
     results = []
-    if "audio" in parent.manifest.tables:
+    if "audio" in parent.manifest.tables and look is None:
         results.append(run_record(RecordConfig(dataset=folder, all=True), progress))
+    options = {"render": look} if look is not None else {}
     for st in plan["scenes"]:
-        results.append(run_record(RecordConfig(dataset=folder, scene=int(st)), progress))
+        results.append(run_record(
+            RecordConfig(dataset=folder, scene=int(st), driver_options=dict(options)), progress
+        ))
     for r in results:
         if r.interrupted or r.failed:
             raise UsageError(

@@ -48,6 +48,8 @@ class EvalOfflineConfig:
     bench_scale: int = 10  # the bench set is this many times the test split
     bench_seed: int | None = None  # another bench set from this seed (DATASET/bench-seedN)
     phrasings: Path | None = None  # re-word the test instructions with this file's phrasings
+    shift: bool = False  # also score grounding on shifted-look test scenes (pipeline.shift)
+    shift_seed: int | None = None  # another shift set from this seed (DATASET/shift-seedN)
 
 
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
@@ -66,7 +68,20 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--paper-model names the paper system's model; it goes with --compare")
     if not cfg.bench and (cfg.bench_seed is not None or cfg.bench_scale != 10):
         raise UsageError("--bench-scale and --bench-seed go with --bench")
+    if cfg.shift_seed is not None and not cfg.shift:
+        raise UsageError("--shift-seed goes with --shift")
+    if cfg.shift:
+        from avgcli.pipeline.shift import shift_usage
+
+        shift_usage(cfg.audio_only, cfg.scene)
+        if cfg.phrasings is not None:
+            raise UsageError("--shift compares the manifest's own instructions on both looks; "
+                             "run --phrasings separately")
     ds = Dataset.open(cfg.dataset)
+    if cfg.shift:
+        from avgcli.pipeline.shift import check_shift
+
+        check_shift(ds, cfg.shift_seed)
     if cfg.bench:  # refuse a bad --bench-scale / --bench-seed before anything is evaluated
         from avgcli.pipeline.bench import check_bench
 
@@ -108,9 +123,14 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         grounding = evaluate_grounding(
             ds, g_dir, rep, scored=scored, observer=cfg.observer, rewrite=rewrite
         )
-        rep.write()
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
+        if cfg.shift:
+            from avgcli.pipeline.shift import run_shift
+
+            out["shift"], text = run_shift(ds, g_dir, grounding, rep, progress, cfg.shift_seed)
+            md.append(text)
+        rep.write()
     if want_table3 and cfg.compare:
         out["table3_compare"] = _table3_compare(
             cfg, ds, report_dir, md, progress, scored if rewrite is None else {}, rewrite
