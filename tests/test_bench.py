@@ -353,3 +353,19 @@ def test_eval_offline_shift_scores_grounding_on_the_shifted_look(
     again = avg("eval-offline", "-d", str(both), "--grounding-only", "--shift",
                 "--report", str(tmp_path / "rep2"))
     assert again["shift"]["tra"] == sh["tra"]  # the set is reused, not recorded anew
+
+
+def test_shift_refuses_a_data_set_not_recorded_by_the_simulator(tmp_path: Path) -> None:
+    from avgcli.manifest.io import load_manifest, save_manifest
+    from avgcli.pipeline.init import run_init
+
+    from .conftest import PAPER
+
+    root = tmp_path / "cell"
+    run_init(root, PAPER, seed=3)
+    m = load_manifest(root)
+    m.driver.name = "ur"
+    save_manifest(root, m)
+    r = runner.invoke(app, ["eval-offline", "-d", str(root), "--grounding-only", "--shift"])
+    assert r.exit_code == 2 and "'ur' driver" in r.output and "Traceback" not in r.output
+    assert not (root / "shift").exists()
