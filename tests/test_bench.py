@@ -215,6 +215,7 @@ def test_compare_names_the_missing_recipe(both: Path, tmp_path: Path) -> None:
         (["eval-offline", "--shift-seed", "3"], "goes with --shift"),
         (["eval-offline", "--shift", "--audio-only"], "does not go with"),
         (["eval-offline", "--shift", "--scene", "1"], "does not go with"),
+        (["eval-offline", "--shift", "--phrasings", "mine.tsv"], "run --phrasings separately"),
         (["run-task", "-k", "1", "--paper-model", "x"], "goes with --compare"),
     ],
 )

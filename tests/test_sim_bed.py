@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from avgcli.drivers.sim.bed import GEOMETRY, MU, bed_excitation, bed_motion
-from avgcli.drivers.sim.motion import KINEMATICS, motion_profile
+from avgcli.drivers.sim.motion import KINEMATICS, MotionProfile, motion_profile
 
 FS = 16000
 
 
-def _profile(action: str, seed: int = 0):  # type: ignore[no-untyped-def]
+def _profile(action: str, seed: int = 0) -> MotionProfile:
     return motion_profile(action, 2.0, 3.14, 8.0, FS, np.random.default_rng(seed),
                           timing_jitter=0.0)
 

@@ -73,10 +73,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
     if cfg.shift:
         from avgcli.pipeline.shift import shift_usage
 
-        shift_usage(cfg.audio_only, cfg.scene)
-        if cfg.phrasings is not None:
-            raise UsageError("--shift compares the manifest's own instructions on both looks; "
-                             "run --phrasings separately")
+        shift_usage(cfg.audio_only, cfg.scene, cfg.phrasings)
     ds = Dataset.open(cfg.dataset)
     if cfg.shift:
         from avgcli.pipeline.shift import check_shift

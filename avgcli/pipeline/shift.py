@@ -13,16 +13,14 @@ puts the two TRAs and the drop side by side per scene type.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
-from avgcli.pipeline.bench import STAMP, check_bench, prepare_bench
+from avgcli.pipeline.bench import STAMP, Progress, check_bench, prepare_bench
 from avgcli.stats import fmt
 
-Progress = Callable[[int, int, str], None]
 LOOK = "shift"
 
 
@@ -103,8 +101,11 @@ def run_shift(
     return out, f"{title}\n\n{table}"
 
 
-def shift_usage(audio_only: bool, scene: int | None) -> None:
-    """``--shift`` needs the grounding part of eval-offline."""
+def shift_usage(audio_only: bool, scene: int | None, phrasings: object = None) -> None:
+    """``--shift`` needs the grounding part of eval-offline, on the manifest's own phrasings."""
     if audio_only or scene is not None:
         raise UsageError("--shift measures the grounding model; it does not go with "
                          "--audio-only or --scene")
+    if phrasings is not None:
+        raise UsageError("--shift compares the manifest's own instructions on both looks; "
+                         "run --phrasings separately")

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avgcli.drivers.sim.bed import bed_excitation, bed_motion, pulse_train  # noqa: F401 (re-export)
+from avgcli.drivers.sim.bed import bed_excitation, bed_motion
 
 ACTIONS: tuple[str, ...] = ("yaw", "roll", "pitch", "shake")
 
