@@ -96,6 +96,8 @@ demo: $(STAMP)
 	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips),"
 	@echo "== and the grounding under the shifted look (--shift)"
 	@$(call beside,online,$(ONLINE_LANE),$(AVG) eval-offline -d $(DEMO) --compare --shift --report $(REPORT) $(EVAL))
+	@echo "== grounding on the held-out phrasings (datasets/phrasings/heldout.tsv, never trained on)"
+	$(AVG) eval-offline -d $(DEMO) --grounding-only --phrasings datasets/phrasings/heldout.tsv --report $(REPORT)
 	@echo "report: $(REPORT)/report.md"
 
 clean-demo:

@@ -415,6 +415,21 @@ def test_eval_offline_phrasings_json(toy: Path) -> None:
     assert sum(g["n"].values()) == p["n"] and set(g["tra"]) <= {"1", "2", "3", "4", "5", "6"}
 
 
+def test_phrasings_and_templates_share_one_report(toy: Path, tmp_path: Path) -> None:
+    """make demo writes the re-worded grounding into the report that holds the templated one."""
+    rep = tmp_path / "rep"
+    plain = _avg("eval-offline", "-d", str(toy), "--grounding-only", "--report", str(rep))
+    _avg("eval-offline", "-d", str(toy), "--grounding-only", "--phrasings", str(HELDOUT),
+         "--report", str(rep))
+    md = (rep / "report.md").read_text()
+    assert "## Grounding\n" in md
+    assert f"## Grounding, instructions re-worded by {HELDOUT.name}" in md
+    assert f"## Phrasings: {HELDOUT.name}" in md
+    saved = json.loads((rep / "report.json").read_text())
+    assert saved["grounding"]["tra"] == plain["grounding"]["tra"]  # not overwritten
+    assert saved["phrasings"]["grounding"]["n"]
+
+
 def test_run_task_phrasings_json_and_bad_file(toy: Path, tmp_path: Path) -> None:
     from avgcli.cli.main import app
 

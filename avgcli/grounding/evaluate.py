@@ -258,12 +258,15 @@ def evaluate_grounding(
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
     observer: Any = None,
     rewrite: Callable[[dict[str, Any]], str | None] | None = None,
+    section: str = "Grounding",
+    key: str = "grounding",
 ) -> dict[str, Any]:
     """Evaluate the model in ``model_dir`` on the test split.
 
-    ``report``: an :class:`avgcli.report.Report` (gets a "Grounding" section, example PNGs and
-    ``grounding.*`` values; the caller writes it), a folder (gets ``grounding.md``,
-    ``grounding.json`` and the PNGs), or ``None``.
+    ``report``: an :class:`avgcli.report.Report` (gets a ``section`` titled "Grounding",
+    example PNGs and ``<key>.*`` values; the caller writes it), a folder (gets
+    ``grounding.md``, ``grounding.json`` and the PNGs), or ``None``. Re-worded instructions
+    (``rewrite``) get their own ``section`` and ``key``, so that one report holds both.
 
     Returns ``{"tra": {"1": x, ...}, "tra_heldout_phrasings": x, "map50": x, ...}``.
     """
@@ -283,8 +286,8 @@ def evaluate_grounding(
             (folder / "grounding.md").write_text("## Grounding\n\n" + md)
             (folder / "grounding.json").write_text(json.dumps(plain, indent=2) + "\n")
         else:
-            report.add_section("Grounding", md)
+            report.add_section(section, md)
             for k, v in plain.items():
-                report.set(f"grounding.{k}", v)
+                report.set(f"{key}.{k}", v)
     result.pop("examples", None)
     return result

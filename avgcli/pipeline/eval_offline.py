@@ -117,9 +117,16 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
 
         g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
         rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+        # Re-worded instructions get sections of their own: one report can hold both.
+        name = cfg.phrasings.name if cfg.phrasings is not None else None
         grounding = evaluate_grounding(
-            ds, g_dir, rep, scored=scored, observer=cfg.observer, rewrite=rewrite
+            ds, g_dir, rep, scored=scored, observer=cfg.observer, rewrite=rewrite,
+            section="Grounding" if name is None else f"Grounding, instructions re-worded by {name}",
+            key="grounding" if name is None else "phrasings.grounding",
         )
+        if rewrite is not None:
+            rep.add_section(f"Phrasings: {name}", _phrasings_markdown(rewrite.summary()))
+            rep.set("phrasings.summary", rewrite.summary())
         out["grounding"] = grounding
         md.append(_grounding_markdown(grounding))
         if cfg.shift:
@@ -294,7 +301,7 @@ def _phrasings_markdown(p: dict[str, Any]) -> str:
     acc = "-" if p["parse_accuracy"] is None else f"{p['parse_accuracy']:.1%}"
     return (
         f"Phrasings {p['file']}: the test instructions re-worded ({p['n']}); parse accuracy "
-        f"{acc}. TRA and Table III above are on these sentences."
+        f"{acc}. This run's TRA (and Table III, if evaluated) are on these sentences."
     )
 
 
