@@ -76,7 +76,12 @@ REPORT := $(DEMO)/reports/demo
 beside = ( $(2) ) > $(LOGS)/$(1).log 2>&1 & pid=$$!; ( $(3) ); f=$$?; \
 	wait $$pid; b=$$?; cat $(LOGS)/$(1).log; test $$f -eq 0 && exit $$b || exit $$f
 
-RECORD_SCENES = for s in 1 2 3 4 5 6; do $(AVG) record -d $(DEMO) --scene $$s $(SCENES) || exit 1; done
+# The grounding network trains and validates on scenes of the randomised look (domain
+# randomisation, docs/sim.md); the test scenes keep the default look, and --shift later
+# measures the shifted one.
+RECORD_SCENES = for s in 1 2 3 4 5 6; do \
+	$(AVG) record -d $(DEMO) --scene $$s --split train --split val --driver-opt render=random $(SCENES) && \
+	$(AVG) record -d $(DEMO) --scene $$s --split test $(SCENES) || exit 1; done
 AUDIO_LANE = $(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
 	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
 	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(REPORT)

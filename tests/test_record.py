@@ -180,3 +180,28 @@ def test_leftover_temps_go_but_a_writer_beside_keeps_its_own(paper_ds: Dataset) 
     os.utime(old, (an_hour_ago, an_hour_ago))
     run_record(RecordConfig(dataset=paper_ds.root, objects=["pill"], actions=["roll"], takes=1))
     assert fresh.exists() and not old.exists()
+
+
+def test_split_records_one_split_with_its_own_driver_options(paper_ds: Dataset) -> None:
+    """Training scenes in the randomised look and test scenes plain, into one data set."""
+    train = run_record(RecordConfig(dataset=paper_ds.root, scene=1, count=12, splits=["train"],
+                                    driver_options={"render": "random"}))
+    test = run_record(RecordConfig(dataset=paper_ds.root, scene=1, count=12, splits=["test"]))
+    assert train.written and test.written and not set(train.written) & set(test.written)
+    sidecars = sorted((paper_ds.root / "raw" / "scenes" / "1").glob("*.json"))
+    facts = [json.loads(p.read_text()) for p in sidecars]
+    by_split = {f["split"]: f["driver_options"] for f in facts}
+    assert set(by_split) == {"train", "test"}  # 12 of each split's prefix: no val asked for
+    assert by_split["train"].get("render") == "random" and "render" not in by_split["test"]
+    assert len(facts) == len(train.written) + len(test.written)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [(["--scene", "1", "--split", "tset"], "did you mean 'test'"),
+     (["--object", "pill", "--split", "test"], "add --scene N")],
+)
+def test_bad_split_is_one_line(paper_ds: Dataset, args: list[str], needle: str) -> None:
+    result = runner.invoke(app, ["record", "--dataset", str(paper_ds.root), *args])
+    assert result.exit_code == 2 and needle in result.output, result.output
+    assert not (paper_ds.root / "raw").exists()

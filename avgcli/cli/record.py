@@ -67,6 +67,14 @@ def command(
     count: Annotated[
         int | None, typer.Option("--count", help="With --scene: how many (default: manifest's).")
     ] = None,
+    split: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--split",
+            help="With --scene: record only this split's scenes (train, val or test; "
+            "repeatable). E.g. train scenes with --driver-opt render=random, test scenes plain.",
+        ),
+    ] = None,
     driver: DriverOpt = None,
     driver_opt: DriverOptsOpt = None,
     seed: SeedOpt = None,
@@ -97,6 +105,7 @@ def command(
             fill=parse_fill(fill) if fill is not None else None,
             scene=scene,
             count=count,
+            splits=list(split or []),
             driver=driver,
             driver_options=parse_options(list(driver_opt or [])),
             seed=seed,

@@ -35,6 +35,9 @@ from avgcli.manifest.files import (
 from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import Manifest, SplitName
 from avgcli.seeding import stable_seed
+
+#: The scene splits, in the order their index ranges run (``--split`` picks some).
+SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
 from avgcli.task.episode import make_safe
 
 #: A temp file untouched this long is a leftover of a killed writer (one take or scene is
@@ -57,6 +60,7 @@ class RecordConfig:
     fill: tuple[float, float] | None = None
     scene: int | None = None
     count: int | None = None
+    splits: list[str] = field(default_factory=list)  # with scene: only these splits ([] = all)
     driver: str | None = None
     driver_options: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
@@ -101,6 +105,8 @@ def _check_fill(fill: tuple[float, float]) -> None:
 
 
 def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
+    if cfg.splits:
+        raise UsageError("--split picks scene splits; add --scene N or drop --split")
     if cfg.all and cfg.objects:
         raise UsageError("--all records every content; drop --object or drop --all")
     objects = m.content_names if cfg.all or not cfg.objects else cfg.objects
@@ -130,6 +136,9 @@ def plan_scenes(cfg: RecordConfig, m: Manifest) -> list[_Job]:
         ) from None
     if cfg.count is not None and cfg.count < 1:
         raise UsageError(f"--count {cfg.count} must be at least 1")
+    for name in cfg.splits:
+        if name not in SPLITS:
+            raise unknown("split", name, list(SPLITS), "--split")
     if m.camera is None:
         raise UsageError("the data set has no camera settings; add `camera` to its manifest")
     counts: dict[SplitName, int] = {
@@ -137,9 +146,11 @@ def plan_scenes(cfg: RecordConfig, m: Manifest) -> list[_Job]:
         "val": st.scenes.val,
         "test": st.scenes.test,
     }
+    wanted = set(cfg.splits or SPLITS)
     return [
         _Job("scene", str(st.id), i, split=split)
         for i, split in scene_split_indices(counts, cfg.count)
+        if split in wanted
     ]
 
 
