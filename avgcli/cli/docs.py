@@ -21,7 +21,7 @@ EXAMPLES: dict[str, list[str]] = {
         "avg record -d datasets/mine --object hawthorn --action shake --takes 5",
         "avg record -d datasets/mine --all                    # 960 clips for the paper protocol",
         "avg record -d datasets/mine --scene 3 --count 20",
-        "avg record -d datasets/mine --scene 3 --split train --split val --driver-opt render=random",
+        "avg record -d datasets/mine --scene 3 --split train --driver-opt render=random",
         "avg record -d datasets/mine --all --driver-opt preset=clean --json",
     ],
     "build-dataset": [
