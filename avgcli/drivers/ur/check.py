@@ -7,13 +7,41 @@ when another fails; each row says what to put in the settings.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from avgcli.drivers.base import DriverError
-from avgcli.drivers.ur.camera import K4aCamera, OpenCVCamera, RealsenseCamera, TwinCamera
-from avgcli.drivers.ur.mic import SoundDeviceMic, TwinMic, level_dbfs
+from avgcli.drivers.ur.arm import Arm
+from avgcli.drivers.ur.camera import (
+    CameraPart,
+    K4aCamera,
+    OpenCVCamera,
+    RealsenseCamera,
+    TwinCamera,
+)
+from avgcli.drivers.ur.hand import Hand
+from avgcli.drivers.ur.mic import Mic, SoundDeviceMic, TwinMic, level_dbfs
+from avgcli.drivers.ur.settings import URSettings
+from avgcli.drivers.ur.twin import TwinWorld
+
+
+class Cell(Protocol):
+    """What the check needs of a configured :class:`avgcli.drivers.ur.driver.URDriver`: its
+    settings and its four parts (the driver module imports this one, not the other way)."""
+
+    settings: URSettings
+    arm: Arm
+    hand: Hand
+    cam: CameraPart
+    mic: Mic
+    world: TwinWorld
+    sample_rate: int
+    connected: bool
+
+    def home(self) -> None: ...
+
+    def disconnect(self) -> None: ...
 
 SAFETY = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 5: "safeguard stop",
           6: "system emergency stop", 7: "robot emergency stop", 8: "violation", 9: "fault"}
@@ -25,7 +53,7 @@ def _row(part: str, backend: str, ok: bool, detail: str) -> dict[str, Any]:
     return {"part": part, "backend": backend, "ok": ok, "detail": detail}
 
 
-def find_devices(d: Any) -> list[dict[str, Any]]:  # d: a URDriver
+def find_devices(d: Cell) -> list[dict[str, Any]]:
     """Devices the chosen real backends can see (static discovery)."""
     s = d.settings
     found: list[dict[str, Any]] = []
@@ -41,7 +69,7 @@ def find_devices(d: Any) -> list[dict[str, Any]]:  # d: a URDriver
     return found
 
 
-def check_parts(d: Any, *, move: bool = False, seconds: float = 1.0) -> list[dict[str, Any]]:
+def check_parts(d: Cell, *, move: bool = False, seconds: float = 1.0) -> list[dict[str, Any]]:
     """One row per part: ``{"part", "backend", "ok", "detail"}``. ``d`` is configured, not
     connected; every part it opens is closed again."""
     s = d.settings
