@@ -25,8 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from avgcli.drivers.sim import SimDriver
 from avgcli.drivers.ur import URDriver
 from avgcli.grounding import infer
+from avgcli.grounding.oracle import OracleGrounder
 from avgcli.pipeline.run_task import RunTaskConfig, run_task
-from tests.test_task import OracleGrounder
 
 _seen: dict[str, Any] = {}
 
@@ -43,8 +43,11 @@ def _spy(cls: type) -> None:
 
 
 class _Oracle:
+    def __init__(self, manifest: Any) -> None:
+        self.manifest = manifest
+
     def ground(self, rgb: Any, depth: Any, text: str) -> Any:
-        return OracleGrounder(_seen["layout"]).ground(rgb, depth, text)
+        return OracleGrounder(_seen["layout"], self.manifest).ground(rgb, depth, text)
 
 
 def main() -> None:
@@ -54,7 +57,7 @@ def main() -> None:
     args = ap.parse_args()
     _spy(SimDriver)
     _spy(URDriver)
-    infer.Grounder.load = classmethod(lambda cls, d, m: _Oracle())  # type: ignore[method-assign]
+    infer.Grounder.load = classmethod(lambda cls, d, m: _Oracle(m))  # type: ignore[method-assign]
     print("| scene | driver | policy | OTSR | sound actions / task |")
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +9,8 @@ import numpy as np
 import pytest
 
 from avgcli.drivers.base import ActionSpec, Clip, Driver, DriverError, Frame, Target
-from avgcli.grounding.parse import parse_instruction
+from avgcli.grounding import oracle
+from avgcli.grounding.infer import GroundedObject, Grounding
 from avgcli.layout import Layout, SceneObject
 from avgcli.manifest.io import load_manifest
 from avgcli.task.episode import Truth, judge, run_episode
@@ -124,42 +124,11 @@ class FakeClassifier:
         return out / out.sum(axis=1, keepdims=True)
 
 
-@dataclass
-class G:
-    cls: str
-    box: tuple[float, float, float, float]
-    centre: tuple[float, float]
-    position: tuple[float, float, float]
-    score: float = 1.0
-
-
-@dataclass
-class Grounding:
-    parsed: Any
-    candidates: list[G]
-    destination: G | None
-
-
-class OracleGrounder:
-    """Every free bottle is a candidate; the destination is found from the parse."""
+class OracleGrounder(oracle.OracleGrounder):
+    """The library's layout oracle on the paper manifest."""
 
     def __init__(self, layout: Layout) -> None:
-        self.layout = layout
-
-    def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Grounding:
-        p = parse_instruction(text, M)
-        g = [G("bottle", b.box, b.centre, b.position) for b in self.layout.bottles]
-        bowls = sorted(self.layout.bowls, key=lambda b: b.centre[0])
-        words = ["left", "right"] if len(bowls) == 2 else ["left", "middle", "right"]
-        by_pos = dict(zip(words, bowls, strict=False))
-        dest = [
-            G("bowl", b.box, b.centre, b.position)
-            for b in bowls
-            if p.destination in (b.colour, next((w for w, o in by_pos.items() if o is b), None))
-        ]
-        if p.type == "exploratory":
-            g = g[:1]
-        return Grounding(p, g, dest[0] if dest else None)
+        super().__init__(layout, M)
 
 
 def _episode(
@@ -413,7 +382,7 @@ def test_a_pick_with_nothing_to_grasp_moves_on_to_the_next_candidate() -> None:
     class WithAFalseCandidate:
         def ground(self, rgb: np.ndarray, depth: np.ndarray, text: str) -> Grounding:
             g = real.ground(rgb, depth, text)
-            ghost = G("bottle", (0.0, 0.0, 4.0, 4.0), (2.0, 2.0), (5.0, 5.0, 0.11))
+            ghost = GroundedObject("bottle", (0, 0, 4, 4), (2.0, 2.0), (5.0, 5.0, 0.11), 1.0)
             return Grounding(g.parsed, [ghost, *g.candidates], g.destination)
 
     text = f"Find the bottle with the {M.content(target).display}, put it in the left bowl."
