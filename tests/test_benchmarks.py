@@ -29,6 +29,7 @@ SCRIPTS: dict[str, list[str]] = {
     "coco_round_trip.py": ["-d", "{gds}", "--work", "{tmp}/round-trip"],
     "audio_recipes.py": ["--dataset", "{ds}", "--variant", "paper", "--seeds", "0", "--tiny"],
     "grounding.py": ["--tiny", "--json"],
+    "grounding_misses.py": ["-d", "{gds}"],
     "record_speed.py": ["--takes", "1"],
     "ur_twin_vs_sim.py": ["-d", "{sds}", "--episodes", "1"],
     "sim_actions.py": ["--takes", "1"],
