@@ -32,6 +32,14 @@ def command(
     full: Annotated[
         bool, typer.Option("--full", help="Full Darknet-53 (width 1, blocks 1-2-8-8-4).")
     ] = False,
+    photometric: Annotated[
+        bool,
+        typer.Option(
+            "--photometric/--no-photometric",
+            help="Redraw light, colour, blur, noise and a few erased patches of every training "
+            "image at each step (avgcli/grounding/augment.py).",
+        ),
+    ] = True,
     device: DeviceOpt = "cpu",
     seed: SeedOpt = None,
     resume: ResumeOpt = False,
@@ -53,6 +61,7 @@ def command(
             epochs=epochs,
             width=width,
             full=full,
+            photometric=photometric,
             device=device,
             seed=seed,
             resume=resume,

@@ -3,7 +3,9 @@
 One step takes ``images_per_step`` training scenes and ``expressions_per_image`` of each
 scene's instructions. Loss = YOLO candidate loss on the images + BCE on the target score of
 every true object + BCE on the destination score; the region attention is trained on the true
-boxes (jittered by a few pixels), and at test time runs on the head's NMS candidates.
+boxes (jittered by a few pixels), and at test time runs on the head's NMS candidates. With
+``photometric`` (the default) every image's light, colour, blur and noise are redrawn at each
+step and a few small patches erased (:mod:`avgcli.grounding.augment`).
 
 Landmark attention: for a relational instruction ("the bottle left of the box") the first
 attention head of every candidate is also taught where the landmark is,
@@ -32,6 +34,7 @@ from avgcli import distributed
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_text
 from avgcli.grounding.attention import offsets
+from avgcli.grounding.augment import Photometric, photometric
 from avgcli.grounding.boxes import kmeans_anchors
 from avgcli.grounding.data import (
     InstructionSet,
@@ -75,6 +78,7 @@ class TrainSettings:
     jitter_px: float = 2.0
     decoy_rate: float = 0.5
     landmark_weight: float = 0.5
+    photometric: bool = True  # redraw light, blur, noise and erased patches every step
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -314,6 +318,10 @@ def train_grounding(
     for epoch in range(start_epoch, settings.epochs):
         t0 = time.perf_counter()
         rng = np.random.default_rng([settings.seed, epoch])
+        # the augmentation's stream per (seed, epoch, rank): a resumed run redraws the same
+        gen = torch.Generator().manual_seed(
+            int(np.random.default_rng([settings.seed, epoch, info.rank, 1]).integers(2**62))
+        )
         batches = _batches(scenes, instr, settings, rng)[info.rank :: info.world_size]
         batches = batches[:steps_per_epoch]
         sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0, "landmark": 0.0}
@@ -326,8 +334,11 @@ def train_grounding(
             tok = tokens_all[e_idx]
             lengths = lengths_all[e_idx]
             tok = tok[:, : int(lengths.max())]
+            images = to_float(scenes.images[g_idx])
+            if settings.photometric:
+                images = photometric(images, Photometric(), gen)
             loss, parts = step_mod(
-                to_float(scenes.images[g_idx]).to(dev),
+                images.to(dev),
                 scenes.boxes[g_idx].to(dev),
                 scenes.classes[g_idx].to(dev),
                 scenes.mask[g_idx].to(dev),

@@ -30,6 +30,7 @@ class TrainGroundingConfig:
     epochs: int | None = None
     width: float | None = None
     full: bool = False
+    photometric: bool = True
     device: str = "cpu"
     seed: int | None = None
     resume: bool = False
@@ -61,7 +62,7 @@ def run_train_grounding(
         raise UsageError(f"--width {cfg.width} must lie in (0, 1]")
     if cfg.epochs is not None and cfg.epochs < 1:
         raise UsageError(f"--epochs {cfg.epochs} must be at least 1")
-    settings = TrainSettings(seed=seed, full=cfg.full, width=cfg.width)
+    settings = TrainSettings(seed=seed, full=cfg.full, width=cfg.width, photometric=cfg.photometric)
     if cfg.epochs is not None:
         settings.epochs = cfg.epochs
     if cfg.images_per_step is not None:
