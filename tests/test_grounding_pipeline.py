@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 
 from avgcli.errors import UsageError
 from avgcli.grounding.evaluate import evaluate_grounding
@@ -80,6 +81,14 @@ def test_resume_continues(toy: Dataset, trained: dict) -> None:
     out = run_train_grounding(cfg)
     info = json.loads((Path(out["model_dir"]) / "train.json").read_text())
     assert [h["epoch"] for h in info["history"]] == [1, 2]
+    assert info["settings"]["photometric"]  # on by default
+    # the augmentation redraws per (seed, epoch): resuming gives what one run would have
+    once = run_train_grounding(
+        TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, out="once")
+    )
+    a = torch.load(Path(out["model_dir"]) / "weights.pt", weights_only=True)
+    b = torch.load(Path(once["model_dir"]) / "weights.pt", weights_only=True)
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
 
 
 def test_grounder_api_and_errors(toy: Dataset, trained: dict) -> None:

@@ -318,10 +318,11 @@ def train_grounding(
     for epoch in range(start_epoch, settings.epochs):
         t0 = time.perf_counter()
         rng = np.random.default_rng([settings.seed, epoch])
-        # the augmentation's stream per (seed, epoch, rank): a resumed run redraws the same
-        gen = torch.Generator().manual_seed(
-            int(np.random.default_rng([settings.seed, epoch, info.rank, 1]).integers(2**62))
-        )
+        # every random stream per (seed, epoch, rank): box jitter, decoys and the augmentation,
+        # so that a run resumed after epoch k draws what an uninterrupted one would have
+        streams = np.random.default_rng([settings.seed, epoch, info.rank]).integers(2**62, size=2)
+        torch.manual_seed(int(streams[0]))
+        gen = torch.Generator().manual_seed(int(streams[1]))
         batches = _batches(scenes, instr, settings, rng)[info.rank :: info.world_size]
         batches = batches[:steps_per_epoch]
         sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0, "landmark": 0.0}
