@@ -14,7 +14,7 @@ scene type, counts the wrong instructions and the reasons (an instruction can ha
 * ``missed, outranked``: its target score passes, but a relational reference keeps only the
   best-scoring bottle and that was another;
 * ``extra``: a candidate that is right for no referred bottle (a look-alike, a second box, or
-  a bottle the reference does not admit);
+  a bottle the reference does not admit); a line after the table says what these lay on;
 * ``wrong bowl``: the destination is not the referred bowl.
 
 docs/sim.md ("Vision under a domain shift") quotes its output on the shifted test sets.
@@ -44,11 +44,12 @@ class _Misses:
         self.wrong: Counter[int] = Counter()
         self.reasons: Counter[tuple[int, str]] = Counter()
         self.taken_for: Counter[int] = Counter()  # the class a missed bottle was taken for
+        self.extra_on: Counter[str] = Counter()  # what an extra candidate box lies on
         self._index: dict[int, dict[int, int]] = {}
 
     def on_instruction(self, scenes: Any, s: int, instr: Any, i: int, sc: Any,
                        cands: list[int], dest: int | None, ok: bool) -> None:
-        from avgcli.grounding.boxes import box_right
+        from avgcli.grounding.boxes import box_iou, box_right
         from avgcli.grounding.infer import MIN_DETECTION
 
         st = scenes.scene_types[s]
@@ -80,8 +81,13 @@ class _Misses:
                 why.add("missed, weak")
             else:
                 why.add("missed, low target" if float(probs[j, 0]) <= 0.5 else "missed, outranked")
-        if right is not None and any(not any(bool(right[c, r]) for r in referred) for c in cands):
-            why.add("extra")
+        for c in cands:
+            if right is not None and not any(bool(right[c, r]) for r in referred):
+                why.add("extra")
+                iou = box_iou(sc.boxes[c : c + 1], gt).flatten() if n else None
+                best = int(iou.argmax()) if iou is not None and float(iou.max()) > 0.3 else None
+                on = "nothing" if best is None else scenes.ids[s][best].rsplit("_", 1)[0]
+                self.extra_on["another bottle" if best in referred or on == "bottle" else on] += 1
         t_dest = int(instr.dest[i])
         if t_dest >= 0 and (dest is None or right is None or not bool(right[dest, t_dest])):
             why.add("wrong bowl")
@@ -115,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     if misses.taken_for:
         taken = ", ".join(f"{net.cfg.classes[c]} {k}" for c, k in misses.taken_for.most_common())
         print(f"\nmissed bottles taken for another class (per instruction): {taken}")
+    if misses.extra_on:
+        on = ", ".join(f"{k} {v}" for k, v in misses.extra_on.most_common())
+        print(f"\nextra candidates lay on (per instruction): {on}")
     return 0
 
 
