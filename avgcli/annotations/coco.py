@@ -35,7 +35,6 @@ from avgcli.layout import BOTTLE, BOWL, Layout, SceneObject
 from avgcli.manifest.schema import Manifest
 
 CLUTTER = "clutter"
-SPLITS = ("train", "val", "test")
 #: Attributes avg reads and writes, in the order they are written.
 ATTRIBUTES = (
     "object_id", "contents", "fill", "colour", "on_top_of", "in_bowl", "referable",

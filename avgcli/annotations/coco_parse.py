@@ -19,13 +19,12 @@ from avgcli.annotations.coco import (
     ATTRIBUTES,
     BORDER_SLACK,
     CLUTTER,
-    SPLITS,
     bowl_colours,
     landmark_classes,
     parse_scene_name,
 )
 from avgcli.layout import BOTTLE, BOWL, Layout, SceneObject
-from avgcli.manifest.schema import Camera, Manifest
+from avgcli.manifest.schema import SPLITS, Camera, Manifest
 
 
 @dataclass

@@ -19,8 +19,6 @@ import numpy as np
 
 from avgcli.seeding import stable_seed
 
-SPLITS: tuple[str, str, str] = ("train", "val", "test")
-
 
 def _strata(
     groups: Sequence[Hashable], strata: Sequence[Hashable]

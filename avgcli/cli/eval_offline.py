@@ -134,9 +134,10 @@ def command(
     """
     with handle_errors():
         pin_threads()
+        from avgcli.manifest.schema import SPLITS
         from avgcli.pipeline.eval_offline import EvalOfflineConfig, run_eval_offline
 
-        if split not in ("train", "val", "test"):
+        if split not in SPLITS:
             fail(f"--split {split!r}: use train, val or test", 2)
         cfg = EvalOfflineConfig(
             dataset=dataset,

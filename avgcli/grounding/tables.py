@@ -33,11 +33,11 @@ from avgcli.grounding.instructions import (
 )
 from avgcli.layout import Layout
 from avgcli.manifest.io import Dataset
+from avgcli.manifest.schema import SPLITS
 from avgcli.seeding import stable_seed
 from avgcli.tables import blob_type, hf_image, hf_value, write_table
 
 Progress = Callable[[int, int, str], None]
-SPLITS = ("train", "val", "test")
 
 
 def _object_type() -> pa.DataType:

@@ -27,7 +27,7 @@ import soundfile as sf
 from avgcli import __version__
 from avgcli.fsio import atomic_write_bytes, atomic_write_json
 from avgcli.manifest.io import Dataset
-from avgcli.manifest.schema import Recording, SplitName
+from avgcli.manifest.schema import SPLITS, Recording, SplitName
 
 AUDIO_DIR = "raw/audio"
 SCENE_DIR = "raw/scenes"
@@ -55,8 +55,7 @@ def scene_split_indices(
     """Scene indices per split. Split s owns a fixed index range, so index i is always the
     same scene; ``count`` takes a prefix of every range, sized in proportion to the ranges
     (largest remainder, so the sizes add up to ``count`` exactly)."""
-    splits: list[SplitName] = ["train", "val", "test"]
-    sizes = [total[s] for s in splits]
+    sizes = [total[s] for s in SPLITS]
     grand = sum(sizes)
     if count is None or count >= grand:
         take = sizes
@@ -67,7 +66,7 @@ def scene_split_indices(
         for i in order[: count - sum(take)]:
             take[i] += 1
     start = 0
-    for split, n, k in zip(splits, sizes, take, strict=True):
+    for split, n, k in zip(SPLITS, sizes, take, strict=True):
         for i in range(start, start + k):
             yield i, split
         start += n

@@ -22,6 +22,8 @@ SCHEMA_VERSION = 1
 
 InstructionType = Literal["existence", "classification", "exploratory"]
 SplitName = Literal["train", "val", "test"]
+#: The splits in the order their index ranges run (scenes, takes, tables).
+SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
 ContentKind = Literal["granular", "liquid", "flake", "empty"]
 DriverOption = str | int | float | bool
 

@@ -46,11 +46,10 @@ from avgcli.errors import UsageError
 from avgcli.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from avgcli.layout import Layout
 from avgcli.manifest.io import Dataset
-from avgcli.manifest.schema import Manifest, Recording
+from avgcli.manifest.schema import SPLITS, Manifest, Recording
 
 Progress = Callable[[int, int, str], None]
 FORMATS = ("coco",)
-SPLITS = ("train", "val", "test")
 
 
 @dataclass

@@ -33,12 +33,9 @@ from avgcli.manifest.files import (
     write_take,
 )
 from avgcli.manifest.io import Dataset, check_writable
-from avgcli.manifest.schema import Manifest, SplitName
+from avgcli.manifest.schema import SPLITS, Manifest, SplitName
 from avgcli.seeding import stable_seed
 from avgcli.task.episode import make_safe
-
-#: The scene splits, in the order their index ranges run (``--split`` picks some).
-SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
 
 #: A temp file untouched this long is a leftover of a killed writer (one take or scene is
 #: written in milliseconds); younger ones may belong to another record running beside.
