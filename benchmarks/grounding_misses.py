@@ -45,7 +45,7 @@ class _Misses:
         self.reasons: Counter[tuple[int, str]] = Counter()
         self.taken_for: Counter[int] = Counter()  # the class a missed bottle was taken for
         self.extra_on: Counter[str] = Counter()  # what an extra candidate box lies on
-        self._index: dict[int, dict[int, int]] = {}
+        self._row: dict[int, int] | None = None  # instruction -> its row in its scene's probs
 
     def on_instruction(self, scenes: Any, s: int, instr: Any, i: int, sc: Any,
                        cands: list[int], dest: int | None, ok: bool) -> None:
@@ -57,10 +57,13 @@ class _Misses:
         if ok:
             return
         self.wrong[st] += 1
-        if s not in self._index:  # expression j of scene s: its row in sc.probs
-            rows = [k for k, x in enumerate(instr.scene.tolist()) if x == s]
-            self._index[s] = {k: j for j, k in enumerate(rows)}
-        probs = sc.probs[self._index[s][i]]
+        if self._row is None:  # once: instruction k is expression j of its scene
+            seen: Counter[int] = Counter()
+            self._row = {}
+            for k, x in enumerate(instr.scene.tolist()):
+                self._row[k] = seen[x]
+                seen[x] += 1
+        probs = sc.probs[self._row[i]]
         n = len(scenes.ids[s])
         gt = scenes.boxes[s][:n]
         referred = instr.target[i][:n].nonzero().flatten().tolist()
@@ -87,6 +90,7 @@ class _Misses:
                 iou = box_iou(sc.boxes[c : c + 1], gt).flatten() if n else None
                 best = int(iou.argmax()) if iou is not None and float(iou.max()) > 0.3 else None
                 on = "nothing" if best is None else scenes.ids[s][best].rsplit("_", 1)[0]
+                on = "look-alike" if on == "distractor" else on  # the shift's cans, the jars
                 self.extra_on["another bottle" if best in referred or on == "bottle" else on] += 1
         t_dest = int(instr.dest[i])
         if t_dest >= 0 and (dest is None or right is None or not bool(right[dest, t_dest])):

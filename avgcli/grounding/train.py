@@ -314,6 +314,7 @@ def train_grounding(
     settings.images_per_step = max(1, min(settings.images_per_step, n_scenes // info.world_size))
     steps_per_epoch = max(1, n_scenes // settings.images_per_step // info.world_size)
     total = steps_per_epoch * settings.epochs
+    aug = Photometric() if settings.photometric else None
     net.train()
     for epoch in range(start_epoch, settings.epochs):
         t0 = time.perf_counter()
@@ -336,8 +337,8 @@ def train_grounding(
             lengths = lengths_all[e_idx]
             tok = tok[:, : int(lengths.max())]
             images = to_float(scenes.images[g_idx])
-            if settings.photometric:
-                images = photometric(images, Photometric(), gen)
+            if aug is not None:
+                images = photometric(images, aug, gen)
             loss, parts = step_mod(
                 images.to(dev),
                 scenes.boxes[g_idx].to(dev),
