@@ -48,11 +48,16 @@ def _table(result: RunTaskResult) -> Table:
         "episodes",
         "OTSR [95 % CI]",
         "sound actions / task",
+        "grounding misses",
         title="run-task",
     )
     for r in result.reports:
         table.add_row(
-            _label(r), str(len(r.episodes)), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"
+            _label(r),
+            str(len(r.episodes)),
+            fmt(r.otsr, r.otsr_ci),
+            f"{r.actions_per_task:.2f}",
+            _misses(r),
         )
     gain = result.ours_minus_paper()
     if gain is not None:
@@ -61,8 +66,15 @@ def _table(result: RunTaskResult) -> Table:
             str(gain["episodes"]),
             fmt_points(gain["otsr"], gain["otsr_ci"]),
             f"{gain['actions_per_task']:+.2f}",
+            "",
         )
     return table
+
+
+def _misses(r: PolicyReport) -> str:
+    """``"empty_grasp 2, not_a_bowl 1"`` (kinds with a count), or ``"0"``."""
+    got = [f"{k} {n}" for k, n in r.misses.items() if n]
+    return ", ".join(got) if got else "0"
 
 
 def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Path:
@@ -77,9 +89,10 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
     published = PAPER_ONLINE_OTSR.get(scene or 0, {})
     for policy, x in published.items():
         actions = "0" if policy == "no-audio" else "4 per bottle"
-        rows.append([f"paper, published ({policy})", "", fmt(x), actions])
+        rows.append([f"paper, published ({policy})", "", fmt(x), actions, ""])
     rows += [
-        [_label(r), len(r.episodes), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}"]
+        [_label(r), len(r.episodes), fmt(r.otsr, r.otsr_ci), f"{r.actions_per_task:.2f}",
+         _misses(r)]
         for r in result.reports
     ]
     gain = result.ours_minus_paper()
@@ -90,9 +103,12 @@ def add_to_report(folder: Path, result: RunTaskResult, scene: int | None) -> Pat
                 gain["episodes"],
                 f"**{fmt_points(gain['otsr'], gain['otsr_ci'])}**",
                 f"{gain['actions_per_task']:+.2f}",
+                "",
             ]
         )
-    md = markdown_table(["system", "episodes", "OTSR [95 % CI]", "sound actions / task"], rows)
+    md = markdown_table(
+        ["system", "episodes", "OTSR [95 % CI]", "sound actions / task", "grounding misses"], rows
+    )
     rep.add_section(
         title,
         md + f"\n\n{PAPER_ONLINE}. 95 % CI: Wilson (each episode a fresh scene). "

@@ -38,7 +38,19 @@ class DriverTimeout(DriverError):
 
 class GraspError(DriverError):
     """``pick`` found nothing to grasp at the target (a miss, not a fault): the hand is empty
-    and the arm clear of the table, so the task can go on with the next candidate."""
+    and the arm clear of the table, so the task can go on with the next candidate. A target
+    off the table is refused the same way, before anything moves."""
+
+
+class PlaceError(DriverError):
+    """``place`` found neither a bowl nor free table at the target (a wrong destination from
+    the grounding, not a fault of the cell): the bottle was put back where it was picked from,
+    the hand is empty and the arm clear, so the world is as it was before the pick."""
+
+
+#: What :meth:`Driver.place` returns: into a bowl, set down on free table (no bowl there),
+#: or None where the driver cannot tell.
+PLACED_IN_BOWL, PLACED_ON_TABLE = "bowl", "table"
 
 
 @dataclass(frozen=True)
@@ -180,8 +192,14 @@ class Driver(abc.ABC):
         """Perform a sound-making action with the held bottle and return what was heard."""
 
     @abc.abstractmethod
-    def place(self, target: Target) -> None:
-        """Put the held bottle into the bowl (or place) at ``target`` and release it."""
+    def place(self, target: Target) -> str | None:
+        """Put the held bottle into the bowl at ``target`` and release it.
+
+        Where ``target`` holds no bowl but free table, the bottle is set down there; where it
+        holds neither (another object, off the table), the bottle is put back and
+        :class:`PlaceError` raised. Returns :data:`PLACED_IN_BOWL`, :data:`PLACED_ON_TABLE`, or
+        None where the driver cannot tell.
+        """
 
     @abc.abstractmethod
     def put_back(self) -> None:

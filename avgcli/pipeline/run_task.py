@@ -26,7 +26,14 @@ from avgcli.manifest.io import Dataset
 from avgcli.manifest.schema import Manifest
 from avgcli.pipeline.models import model_dir
 from avgcli.seeding import stable_seed
-from avgcli.task.episode import EpisodeResult, Truth, judge, make_safe, run_episode
+from avgcli.task.episode import (
+    MISS_KINDS,
+    EpisodeResult,
+    Truth,
+    judge,
+    make_safe,
+    run_episode,
+)
 from avgcli.task.listen import ActiveListen, FullListen, ListenPolicy, NoAudio
 from avgcli.task.trace import Trace, TraceObserver
 from avgcli.task.truth import truth_from_instruction, truth_from_text
@@ -81,6 +88,16 @@ class PolicyReport:
         n = len(self.episodes)
         return sum(e.sound_actions for e in self.episodes) / n if n else float("nan")
 
+    @property
+    def misses(self) -> dict[str, int]:
+        """Grounding misses counted by kind over the episodes (each kind of
+        :data:`avgcli.task.episode.MISS_KINDS`, zeros included)."""
+        out = dict.fromkeys(MISS_KINDS, 0)
+        for e in self.episodes:
+            for m in e.misses:
+                out[m["kind"]] += 1
+        return out
+
     def to_json(self, trace: str) -> dict[str, Any]:
         head = {} if self.system is None else {"system": self.system, "model": self.model}
         return {
@@ -90,6 +107,7 @@ class PolicyReport:
             "otsr": round(self.otsr, 4),
             "otsr_ci": self.otsr_ci,
             "actions_per_task": round(self.actions_per_task, 3),
+            "misses": self.misses,
             "trace": trace,
         }
 
@@ -283,10 +301,13 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                         success=success,
                         sound_actions=ep.sound_actions,
                         error=ep.error,
+                        misses=[m["kind"] for m in ep.misses],
                     )
                     if on_step is not None:
                         mark = {True: "ok", False: "FAIL", None: "?"}[success]
                         why = f", refused: {ep.refused}" if ep.refused else ""
+                        if ep.misses:
+                            why += ", grounding miss: " + ", ".join(m["kind"] for m in ep.misses)
                         on_step(
                             f"[{policy}] #{k + 1}: {text}  -> {mark} "
                             f"({ep.sound_actions} sound actions{why})"

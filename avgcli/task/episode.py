@@ -16,6 +16,12 @@ flip for the exploratory answer.
 A grounding whose ``absent`` is set (the sentence names a bowl or landmark the image does not
 show: "I see no purple bowl") is refused after the capture, before any motion command.
 
+A miss of the grounding is the episode's failure, never the run's: a candidate with nothing
+to grasp (:class:`~avgcli.drivers.base.GraspError`: the next candidate is tried), a destination
+that is no bowl (the driver sets the bottle down on free table there, or puts it back and
+raises :class:`~avgcli.drivers.base.PlaceError`: the episode stops), no candidate or no
+destination at all. Each is kept in ``misses`` with its kind (:data:`MISS_KINDS`).
+
 A driver fault, a timeout or Ctrl-C makes the world safe (a held bottle is put back, the arm
 goes home), is written to the trace, and ends the episode with ``error`` set.
 """
@@ -27,12 +33,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from avgcli.drivers.base import ActionSpec, Driver, GraspError, Target
+from avgcli.drivers.base import PLACED_ON_TABLE, ActionSpec, Driver, GraspError, PlaceError, Target
 from avgcli.layout import Layout
 from avgcli.task.listen import Heard, ListenPolicy, NoAudio, existence_prior
 from avgcli.task.trace import Trace
 
 SOUND_ACTIONS = ("yaw", "roll", "pitch", "shake")
+
+#: The kinds of grounding miss an episode counts (``EpisodeResult.misses``): no candidate
+#: found, no destination found, a candidate with nothing to grasp, a destination with no bowl
+#: but free table (the bottle was set down there), a destination with neither (put back).
+MISS_KINDS = ("no_candidates", "no_destination", "empty_grasp", "not_a_bowl", "place_refused")
 
 
 class GroundedLike(Protocol):
@@ -100,6 +111,12 @@ class EpisodeResult:
     interrupted: bool = False
     refused: str | None = None  # "I see no purple bowl": nothing was moved
     missed: list[int] = field(default_factory=list)  # candidates with nothing to grasp
+    misses: list[dict[str, Any]] = field(default_factory=list)  # {"kind", "candidate", "message"}
+
+    def miss(self, kind: str, candidate: int | None = None, message: str = "") -> None:
+        """Count a grounding miss of ``kind`` (one of :data:`MISS_KINDS`)."""
+        assert kind in MISS_KINDS, kind
+        self.misses.append({"kind": kind, "candidate": candidate, "message": message})
 
     @property
     def sound_actions(self) -> int:
@@ -205,6 +222,7 @@ def _execute(
             driver.pick(_target(c))
         except GraspError as e:  # nothing to grasp there (a false candidate): try the next
             result.missed.append(i)
+            result.miss("empty_grasp", i, str(e))
             log("missed", candidate=i, pixel=list(c.centre), message=str(e))
             return None
         true = match_true_bottle(layout, tuple(c.centre))
@@ -238,19 +256,33 @@ def _execute(
         )
         return heard
 
-    def place(ex: Examined) -> None:
-        driver.place(_target(dest))
+    def place(ex: Examined) -> bool:
+        """Place ``ex`` at the destination; False when the destination proved no bowl (the
+        bottle stands on free table there, or was put back): the episode stops, failed."""
+        try:
+            where = driver.place(_target(dest))
+        except PlaceError as e:  # neither bowl nor free table: the driver put the bottle back
+            result.miss("place_refused", ex.candidate, str(e))
+            log("place_refused", candidate=ex.candidate, pixel=list(dest.centre), message=str(e))
+            return False
+        log("place", candidate=ex.candidate, pixel=list(dest.centre), where=where)
+        if where == PLACED_ON_TABLE:
+            msg = "no bowl at the destination: the bottle was set down on the table there"
+            result.miss("not_a_bowl", ex.candidate, msg)
+            return False
         result.placed.append(ex.true_id)
-        log("place", candidate=ex.candidate, pixel=list(dest.centre))
+        return True
 
     def put_back(ex: Examined) -> None:
         driver.put_back()
         log("put_back", candidate=ex.candidate)
 
     if not cands:
+        result.miss("no_candidates")
         log("no_candidates")
         return
     if dest is None and parsed.type != "exploratory":
+        result.miss("no_destination")
         log("no_destination")  # nothing to place into: fail without touching the table
         return
     no_audio = isinstance(listener, NoAudio)
@@ -281,7 +313,8 @@ def _execute(
                 if picked is None:
                     continue
                 result.examined.append(picked)
-                place(picked)
+                if not place(picked):
+                    break
         else:
             for i in range(len(cands)):
                 picked = pick(i)
@@ -290,7 +323,8 @@ def _execute(
                 ex = picked
                 result.examined.append(ex)
                 if listen(ex).is_target:
-                    place(ex)
+                    if not place(ex):
+                        break
                 else:
                     put_back(ex)
     else:  # exploratory: the referred bottle only

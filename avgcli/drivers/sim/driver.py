@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from avgcli.drivers.base import (
+    PLACED_IN_BOWL,
+    PLACED_ON_TABLE,
     ActionSpec,
     Clip,
     Driver,
@@ -29,6 +31,7 @@ from avgcli.drivers.base import (
     DriverTimeout,
     Frame,
     GraspError,
+    PlaceError,
     Target,
     now,
 )
@@ -194,17 +197,50 @@ class SimDriver(Driver):
             meta={"contents": held.contents, "fill": held.fill, "preset": self.preset},
         )
 
-    def place(self, target: Target) -> None:
-        from avgcli.drivers.sim.scene import place_in_bowl
+    def place(self, target: Target) -> str:
+        from avgcli.drivers.sim.scene import blocked_at, place_in_bowl, restore, set_down
 
         self._command("place")
         held = self._require_scene_bottle("place")
         assert self._layout is not None and self.camera is not None
-        bowl = self._nearest(target, BOWL)
+        try:
+            bowl = self._nearest(target, BOWL)
+        except DriverError:  # no bowl there: free table takes the bottle, anything else not
+            xy = self._target_xy(target)
+            why = "off the table" if xy is None else blocked_at(self._layout, held, xy, self.camera)
+            if why is not None:
+                restore(self._layout, held, self.camera)
+                self._held = None
+                self._world_version += 1
+                raise PlaceError(
+                    f"sim: no bowl at the place target and no free table ({why}); the bottle "
+                    "was put back"
+                ) from None
+            assert xy is not None
+            set_down(self._layout, held, xy, self.camera)
+            self._held = None
+            self._world_version += 1
+            return PLACED_ON_TABLE
         rng = np.random.default_rng(stable_seed(self._scene_seed, "place", self._world_version))
         place_in_bowl(self._layout, held, bowl.id, self.camera, rng)
         self._held = None
         self._world_version += 1
+        return PLACED_IN_BOWL
+
+    def _target_xy(self, target: Target) -> tuple[float, float] | None:
+        """The target's table position (m): its robot-frame position, else its pixel on the
+        table plane; None where it gives neither."""
+        from avgcli.camera import pixel_to_robot, table_depth
+
+        if target.position is not None and all(np.isfinite(target.position[:2])):
+            return float(target.position[0]), float(target.position[1])
+        if target.pixel is not None and self.camera is not None:
+            uv = np.asarray([target.pixel], dtype=np.float64)
+            d = table_depth(self.camera, uv)
+            if np.all(np.isfinite(d)):
+                p = pixel_to_robot(self.camera, uv, d)[0]
+                return float(p[0]), float(p[1])
+        return None
 
     def put_back(self) -> None:
         from avgcli.drivers.sim.scene import restore
@@ -252,7 +288,7 @@ class SimDriver(Driver):
                     return o
         if not candidates:
             raise DriverError(f"sim: no {cls} left on the table")
-        if target.position is not None:
+        if target.position is not None and all(np.isfinite(target.position[:2])):
             p = np.asarray(target.position[:2])
             dist = [float(np.linalg.norm(np.asarray(o.position[:2]) - p)) for o in candidates]
             best = int(np.argmin(dist))

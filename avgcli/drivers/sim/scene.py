@@ -62,9 +62,11 @@ from avgcli.drivers.sim.shapes import (
     outline_points,
 )
 from avgcli.drivers.sim.world import (
+    blocked_at,
     place_in_bowl,
     remove_object,
     restore,
+    set_down,
 )
 from avgcli.layout import BOTTLE, BOWL
 
@@ -82,6 +84,7 @@ __all__ = [
     "LayoutError",
     "Part",
     "appearance_key",
+    "blocked_at",
     "draw_layer",
     "footprint",
     "id_buffer",
@@ -94,6 +97,7 @@ __all__ = [
     "sample_layout",
     "scene_geometry",
     "scene_layers",
+    "set_down",
     "to_cv",
     "update_boxes",
 ]

@@ -105,3 +105,43 @@ def restore(layout: Layout, bottle: SceneObject, camera: Camera) -> None:
     layout.objects = [o for o in layout.objects if o is not bottle]
     _insert_bottle(layout, bottle)
     update_boxes(layout, camera)
+
+
+#: Gap kept between a bottle set down on free table and its neighbours' bounding circles (m).
+SET_DOWN_CLEARANCE_M = 0.005
+
+
+def blocked_at(layout: Layout, bottle: SceneObject, xy: tuple[float, float],
+               camera: Camera) -> str | None:
+    """Why ``bottle`` cannot stand on the table with its axis at ``xy`` (robot frame, m), or
+    None when that is free table: "off the table" (outside the region the camera sees, less
+    the bottle's radius) or "on <object id>" (its footprint would overlap that object's
+    bounding circle, widened by :data:`SET_DOWN_CLEARANCE_M`)."""
+    from avgcli.camera import visible_table_region
+
+    r = 0.5 * max(bottle.size[0], bottle.size[1])
+    x_min, x_max, y_min, y_max = visible_table_region(camera)
+    x, y = xy
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return "off the table"
+    if not (x_min + r <= x <= x_max - r and y_min + r <= y <= y_max - r):
+        return "off the table"
+    for o in layout.objects:
+        if o is bottle or o.in_bowl is not None:
+            continue
+        r_o = 0.5 * math.hypot(o.size[0], o.size[1]) if o.cls != BOWL else 0.5 * o.size[0]
+        if math.hypot(o.position[0] - x, o.position[1] - y) < r + r_o + SET_DOWN_CLEARANCE_M:
+            return f"on {o.id}"
+    return None
+
+
+def set_down(layout: Layout, bottle: SceneObject, xy: tuple[float, float],
+             camera: Camera) -> None:
+    """Stand ``bottle`` upright on the table with its axis at ``xy`` (free table, see
+    :func:`blocked_at`), put it (back) into ``layout`` and update every box."""
+    bottle.position = (round(float(xy[0]), 5), round(float(xy[1]), 5), round(bottle.size[2], 5))
+    bottle.on = None
+    bottle.in_bowl = None
+    layout.objects = [o for o in layout.objects if o is not bottle]
+    _insert_bottle(layout, bottle)
+    update_boxes(layout, camera)

@@ -40,6 +40,9 @@ def _missing(lib: str, backend: str) -> DriverError:
 
 class CameraPart(abc.ABC):
     kind = "camera"
+    #: Whether ``read()``'s depth is measured (False: the table plane stands in for it, so a
+    #: place target cannot be checked against it).
+    measures_depth = True
 
     def connect(self, timeout: float) -> None:  # noqa: B027 - optional for a backend
         """Open the device."""
@@ -254,6 +257,7 @@ class OpenCVCamera(CameraPart):
     """
 
     kind = "opencv"
+    measures_depth = False
 
     def __init__(self, index: int | str, camera: Camera | None, table_z: float = 0.0,
                  capture_factory: Callable[[Any], Any] | None = None) -> None:

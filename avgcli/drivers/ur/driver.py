@@ -34,15 +34,21 @@ import numpy as np
 
 import avgcli.drivers.ur.kinematics as kin
 from avgcli.drivers.base import (
+    PLACED_IN_BOWL,
+    PLACED_ON_TABLE,
     ActionSpec,
     Clip,
     Driver,
     DriverError,
     Frame,
     GraspError,
+    PlaceError,
     Target,
     now,
 )
+from avgcli.drivers.surface import BOWL as BOWL_SURFACE
+from avgcli.drivers.surface import TABLE as TABLE_SURFACE
+from avgcli.drivers.surface import Surface, classify_place
 from avgcli.drivers.ur.arm import Arm, ArmState
 from avgcli.drivers.ur.camera import CameraPart, OpenCVCamera, ToolRender, TwinCamera
 from avgcli.drivers.ur.faults import FaultPlan, parse_faults
@@ -73,6 +79,16 @@ from avgcli.manifest.schema import Camera, SceneType
 from avgcli.seeding import stable_seed
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _on_table(camera: Camera, x: float, y: float, table_z: float) -> bool:
+    """Whether ``(x, y)`` (m) lies on the table region the camera sees."""
+    from avgcli.camera import visible_table_region
+
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return False
+    x0, x1, y0, y1 = visible_table_region(camera, table_z)
+    return x0 <= x <= x1 and y0 <= y <= y1
 
 
 def _guarded(what: str) -> Callable[[F], F]:
@@ -330,8 +346,17 @@ class URDriver(Driver):
             raise DriverError("ur: the hand already holds a bottle; place or put it back first")
         if target.position is None:
             raise DriverError("ur: pick needs the target's robot-frame position")
+        if not all(np.isfinite(target.position)):  # no depth under the candidate: a miss
+            raise GraspError("ur: nothing to grasp: the target has no depth reading")
         x, y, z = (float(v) for v in target.position)
         s = self.settings
+        if self.camera is not None and not _on_table(self.camera, x, y, s.table_z):
+            raise GraspError(f"ur: nothing to grasp at ({x:.3f}, {y:.3f}) m: off the table")
+        if z - s.grasp_depth < s.table_z + 0.01:  # the fingers would close on the table
+            raise GraspError(
+                f"ur: nothing to grasp at ({x:.3f}, {y:.3f}) m: its top is "
+                f"{(z - s.table_z) * 1e3:.0f} mm above the table"
+            )
         legs = self._chain_leaning(
             (x, y, z), [("pick approach", s.approach), ("pick descend", -s.grasp_depth),
                         ("pick lift", s.lift)]
@@ -411,14 +436,40 @@ class URDriver(Driver):
         return meta
 
     @_guarded("place")
-    def place(self, target: Target) -> None:
+    def place(self, target: Target) -> str | None:
+        """Into the bowl at ``target``; where the depth image shows free table instead, set the
+        bottle down there; where it shows neither (an object, the table's edge), put it back
+        and raise :class:`PlaceError` (:mod:`avgcli.drivers.surface`). A camera without
+        measured depth (``camera=opencv``) cannot tell: the bottle is dropped as into a bowl."""
         self._require()
-        if not self._holding:
+        if not self._holding or self._picked is None:
             raise DriverError("ur: place with an empty hand")
         if target.position is None:
             raise DriverError("ur: place needs the bowl's robot-frame position")
+        if not all(np.isfinite(target.position)):  # no depth under the destination: a miss
+            self.put_back()
+            raise PlaceError("ur: the place target has no depth reading; the bottle was put back")
         x, y, z = (float(v) for v in target.position)
         s = self.settings
+        surface = self._surface_at(x, y)
+        if surface is not None and surface.kind not in (BOWL_SURFACE, TABLE_SURFACE):
+            self.put_back()
+            raise PlaceError(
+                f"ur: no bowl or free table at ({x:.3f}, {y:.3f}) m: {surface.detail}; the "
+                "bottle was put back"
+            )
+        if surface is not None and surface.kind == TABLE_SURFACE:
+            top = self._picked[2]  # the bottle's top stands as high as where it was picked
+            legs = self._chain_leaning(
+                (x, y, top), [("set down approach", s.approach),
+                              ("set down descend", -s.grasp_depth + 0.005),
+                              ("set down retreat", s.approach)]
+            )
+            self._run(legs[:2])
+            self.hand.open()
+            self._holding, self._picked = False, None
+            self._run(legs[2:])
+            return PLACED_ON_TABLE
         legs = self._chain_leaning(
             (x, y, z), [("place over bowl", s.drop_height),
                         ("place retreat", s.drop_height + s.approach)]
@@ -427,6 +478,17 @@ class URDriver(Driver):
         self.hand.open()
         self._holding, self._picked = False, None
         self._run(legs[1:])
+        return PLACED_IN_BOWL if surface is not None else None
+
+    def _surface_at(self, x: float, y: float) -> Surface | None:
+        """What the table camera's depth shows at ``(x, y)`` (m); None where it cannot tell
+        (no camera calibration, or a camera without measured depth)."""
+        if self.camera is None or not self.cam.measures_depth:
+            return None
+        _, depth = self.cam.read()
+        if depth.shape != (self.camera.height, self.camera.width):
+            return None  # not the calibrated geometry: no test rather than a wrong one
+        return classify_place(depth, self.camera, (x, y), self.settings.table_z)
 
     @_guarded("put_back")
     def put_back(self) -> None:
