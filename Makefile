@@ -16,7 +16,7 @@ endif
 export OMP_NUM_THREADS ?= 1
 export PIP_DISABLE_PIP_VERSION_CHECK = 1
 
-.PHONY: demo test test-fast venv schema bench clean-demo
+.PHONY: demo test test-fast venv schema bench clean-demo gate
 
 # torch first, pinned: an unpinned torch would pull a multi-GB CUDA build.
 $(STAMP): pyproject.toml
@@ -104,6 +104,34 @@ demo: $(STAMP)
 	@echo "== grounding on the held-out phrasings (datasets/phrasings/heldout.tsv, never trained on)"
 	$(AVG) eval-offline -d $(DEMO) --grounding-only --phrasings datasets/phrasings/heldout.tsv --report $(REPORT)
 	@echo "report: $(REPORT)/report.md"
+	@echo "== the figures against their bands (a draw on another CPU lands inside; docs/results.md)"
+	@if [ "$(QUICK)" = 1 ]; then echo "QUICK=1: its models are too small for the bands; not checked"; \
+	else $(AVG) check-bands $(REPORT) --bands benchmarks/bands/demo.json; fi
 
 clean-demo:
-	rm -rf datasets/demo datasets/demo-quick
+	rm -rf datasets/demo datasets/demo-quick datasets/gate*
+
+# The quality gate (CI runs it after `make test`): the README's tour at a reduced size that
+# still learns (camera at 128 px, 250 scenes per type, the default look), on a seed of its own,
+# then its figures against bands set from several seeds (benchmarks/bands/gate.json; what each
+# band is and how it was set: docs/results.md). About 12 minutes on two cores.
+GATE      ?= datasets/gate
+GATE_SEED ?= 2027
+GATE_OPTS ?=
+GATE_REPORT = $(GATE)/reports/gate
+GATE_COUNT ?= 250
+GATE_SCENES = for s in 1 2 3 4 5 6; do \
+	$(AVG) record -d $(GATE) --scene $$s --count $(GATE_COUNT) || exit 1; done
+GATE_AUDIO = $(AVG) train-audio -d $(GATE) --recipe paper --out audio-paper && \
+	$(AVG) train-audio -d $(GATE) --recipe best --out audio-best --members 1 --epochs 20
+GATE_GROUNDING = $(AVG) train-grounding -d $(GATE) --epochs 15 --min-val-tra 0.5 $(GATE_OPTS)
+gate: LOGS = $(GATE)/logs
+gate: $(STAMP)
+	rm -rf $(GATE)
+	$(AVG) init $(GATE) --from datasets/paper --seed $(GATE_SEED) --image-width 128 > /dev/null
+	@mkdir -p $(GATE)/logs
+	@$(call beside,gate-audio,$(AVG) record -d $(GATE) --all,$(GATE_SCENES))
+	$(AVG) build-dataset -d $(GATE) > /dev/null
+	@$(call beside,gate-train,$(GATE_AUDIO),$(GATE_GROUNDING))
+	$(AVG) eval-offline -d $(GATE) --compare --report $(GATE_REPORT)
+	$(AVG) check-bands $(GATE_REPORT) --bands benchmarks/bands/gate.json

@@ -25,6 +25,13 @@ class NotBuiltError(AvgError):
     exit_code = 3
 
 
+class QualityError(AvgError):
+    """A step finished but its result is far below what it should reach (a collapsed
+    training run): the output is kept for inspection, not used. Exit code 4."""
+
+    exit_code = 4
+
+
 def closest(name: str, choices: list[str]) -> str | None:
     """The choice most similar to ``name`` (for 'did you mean ...?'), or None."""
     import difflib

@@ -145,3 +145,46 @@ def test_ddp_two_cpu_processes(toy: Dataset) -> None:
     assert run.returncode == 0, run.stderr[-2000:]
     out = json.loads(run.stdout[run.stdout.index("{") :])
     assert out["model_dir"].endswith("ddp")
+
+
+def test_thresholds_are_set_on_val_and_stored(toy: Dataset, trained: dict) -> None:
+    """After training the two selection thresholds come from the validation split's grid and
+    the model folder keeps them; the loaded Grounder selects with them."""
+    from avgcli.grounding.thresholds import DETECTION_GRID, TARGET_GRID
+    from avgcli.grounding.train import load_model
+
+    thr = trained["thresholds"]
+    assert thr["min_detection"] in DETECTION_GRID and thr["target_threshold"] in TARGET_GRID
+    assert thr["instructions"] > 0 and thr["tra"] >= thr["tra_at_default"]
+    cfg = json.loads((Path(trained["model_dir"]) / "config.json").read_text())
+    assert cfg["min_detection"] == thr["min_detection"]
+    assert cfg["target_threshold"] == thr["target_threshold"]
+    net, _ = load_model(Path(trained["model_dir"]))
+    assert net.cfg.min_detection == thr["min_detection"]
+
+
+def test_a_run_under_the_floor_is_retried_then_refused(toy: Dataset) -> None:
+    """A collapsed run (validation TRA under --min-val-tra) is kept but never made active; it
+    is trained again with another seed, and when that falls short too the step fails (exit 4)
+    in one line naming the TRA, the floor and what to do."""
+    from avgcli.errors import QualityError
+
+    before = Dataset.open(toy.root).manifest.active_models.get("grounding")
+    cfg = TrainGroundingConfig(dataset=toy.root, epochs=1, seed=40, images_per_step=8,
+                               min_val_tra=1.0, retries=1)
+    # no toy model reaches a perfect validation TRA after one epoch
+    with pytest.raises(QualityError, match=r"validation TRA .* below .*floor 1\.00.*--seed"):
+        run_train_grounding(cfg)
+    m = Dataset.open(toy.root).manifest
+    assert {"grounding-w0.125-s40", "grounding-w0.125-s1040"} <= set(m.models)
+    assert m.active_models.get("grounding") == before  # neither try was made active
+    assert QualityError.exit_code == 4
+
+
+def test_the_recipe_floor_applies_to_the_default_schedule_only() -> None:
+    from avgcli.pipeline.train_grounding import RECIPE_FLOOR, val_floor
+
+    assert val_floor(TrainGroundingConfig(), 1900) == RECIPE_FLOOR
+    assert val_floor(TrainGroundingConfig(), 40) == 0.0  # a lab's few scenes: no known level
+    assert val_floor(TrainGroundingConfig(epochs=1), 1900) == 0.0
+    assert val_floor(TrainGroundingConfig(epochs=1, min_val_tra=0.7), 10) == 0.7

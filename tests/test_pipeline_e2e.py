@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
+from avgcli.task.episode import MISS_KINDS
 from avgcli.task.trace import read_trace
 
 from .conftest import avg
@@ -70,7 +71,8 @@ def test_eval_offline_prints_table1_and_table3(
 @pytest.mark.slow
 def test_run_task_episodes_json_and_trace(trained: Path) -> None:
     out = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "2")
-    assert set(out) == {"episodes", "policy", "otsr", "otsr_ci", "actions_per_task", "trace"}
+    assert set(out) == {"episodes", "policy", "otsr", "otsr_ci", "actions_per_task", "misses", "trace"}
+    assert set(out["misses"]) == set(MISS_KINDS)
     assert out["episodes"] == 2 and 0.0 <= out["otsr"] <= 1.0
     low, high = out["otsr_ci"]
     assert low <= out["otsr"] <= high
@@ -133,3 +135,30 @@ def test_run_task_fault_exits_nonzero_with_complete_trace(
     assert steps[0] == "start" and steps[-1] == "end"
     assert steps.count("pick") == 1 and "safe_put_back" in steps and "error" in steps
     assert not seen["driver"].holding
+
+
+@pytest.mark.slow
+def test_the_gate_bands_name_figures_the_report_holds(trained: Path, tmp_path: Path) -> None:
+    """Every key of the gate's bands file is a figure `eval-offline --compare` writes (a
+    renamed key would make the gate fail on 'missing', so it is checked here, on tiny models
+    whose values may lie anywhere)."""
+    import json
+    import re
+
+    from avgcli.pipeline.bands import load_bands, lookup
+
+    from .conftest import REPO
+
+    rep = tmp_path / "rep"
+    avg("eval-offline", "-d", str(trained), "--compare", "--report", str(rep))
+    values = json.loads((rep / "report.json").read_text())
+    present = {str(s) for s in values["grounding"]["tra"]}
+    checked = 0
+    for b in load_bands(REPO / "benchmarks" / "bands" / "gate.json"):
+        key = b["key"]
+        st = re.search(r"(?:tra\.|scene=)(\d)", key)
+        if st is not None and st.group(1) not in present:
+            continue  # this tiny data set records scene types 1, 3 and 5 only
+        assert isinstance(lookup(values, key), float | int), key
+        checked += 1
+    assert checked >= 8

@@ -10,6 +10,7 @@ from avgcli import __version__
 from avgcli.cli import (
     build_dataset,
     calibrate,
+    check_bands,
     drivers,
     eval_offline,
     export,
@@ -61,6 +62,7 @@ app.command("run-task")(run_task.command)
 app.command("drivers")(drivers.command)
 app.command("calibrate")(calibrate.command)
 app.command("view")(view.command)
+app.command("check-bands")(check_bands.command)
 
 
 def main() -> None:

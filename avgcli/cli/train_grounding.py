@@ -46,11 +46,25 @@ def command(
     out: Annotated[
         str | None, typer.Option("--out", help="Model folder name under models/.")
     ] = None,
+    min_val_tra: Annotated[
+        float | None,
+        typer.Option(
+            "--min-val-tra",
+            help="Validation TRA a run must reach to be made active (default 0.85 for the "
+            "default schedule on >= 500 training scenes, else none).",
+        ),
+    ] = None,
+    retries: Annotated[
+        int, typer.Option("--retries", help="Tries with another seed after a run under it.")
+    ] = 1,
     json_: JsonOpt = False,
 ) -> None:
     """Train on tables/scenes + instructions; writes models/grounding-... and makes it active.
 
-    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA).
+    The selection's thresholds are then set on the validation split. A run whose validation
+    TRA stays under --min-val-tra (a collapsed run) is kept but not made active and trained
+    again with another seed (--retries); if none reaches it, exit code 4.
+    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA; no retries there).
     """
     with handle_errors():
         pin_threads()
@@ -66,10 +80,14 @@ def command(
             seed=seed,
             resume=resume,
             out=out,
+            min_val_tra=min_val_tra,
+            retries=retries,
         )
         main = is_main_rank()
         with progress_bar("train-grounding", enabled=main and not json_) as update:
-            result = run_train_grounding(cfg, progress=update)
+            result = run_train_grounding(
+                cfg, progress=update, note=lambda s: console.print(s, markup=False)
+            )
         if not main:
             return
         if json_:

@@ -107,7 +107,8 @@ def evaluate_split(
                     picked[i] = ([], None)
                     continue
                 cands, dest = select(
-                    sc, sc.probs[j], classes, p.destination is not None, p.relation is not None
+                    sc, sc.probs[j], classes, p.destination is not None, p.relation is not None,
+                    threshold=net.cfg.target_threshold, min_detection=net.cfg.min_detection,
                 )
                 picked[i] = (cands, dest)
                 ok[i] = instruction_correct(

@@ -303,10 +303,12 @@ class Grounder:
             self.net.cfg.classes,
             wants_destination=parsed.destination is not None,
             single=parsed.relation is not None,
+            threshold=self.net.cfg.target_threshold,
+            min_detection=self.net.cfg.min_detection,
         )
         att = scores.attention[j] if scores.attention is not None else None
         classes = self.net.cfg.classes
-        sure = (scores.det_scores >= MIN_DETECTION).nonzero().flatten().tolist()
+        sure = (scores.det_scores >= self.net.cfg.min_detection).nonzero().flatten().tolist()
         colours = bowl_colours(self.manifest)
         absent = None if rgb is None else absent_message(rgb, scores, classes, parsed, colours)
         return Grounding(

@@ -45,6 +45,10 @@ class GroundingConfig:
         width, blocks, neck_depth: Darknet-53/FPN multipliers (see :mod:`darknet`).
         hidden: Bi-GRU hidden size per direction; dim: fusion width D; heads: attention maps.
         attention_text: the sentence also enters the region attention's query and scorer.
+        min_detection: lowest detection score (objectness x class probability) of a box that
+            takes part in the selection; target_threshold: lowest target probability of a
+            candidate bottle. Both are set on the validation split after training
+            (:mod:`avgcli.grounding.thresholds`); 0.5 in folders from before that.
     """
 
     vocab_size: int
@@ -58,6 +62,8 @@ class GroundingConfig:
     dim: int = 64
     heads: int = 4
     attention_text: bool = True
+    min_detection: float = 0.5
+    target_threshold: float = 0.5
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

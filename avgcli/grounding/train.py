@@ -235,6 +235,7 @@ class TrainOutcome:
     seconds: float
     steps: int
     history: list[dict[str, float]]
+    scenes: int = 0  # training scenes
 
 
 def _batches(
@@ -404,4 +405,5 @@ def train_grounding(
                 "world_size": info.world_size,
             },
         )
-    return TrainOutcome(net=net, vocab=vocab, seconds=seconds, steps=step, history=history)
+    return TrainOutcome(net=net, vocab=vocab, seconds=seconds, steps=step, history=history,
+                        scenes=len(scenes.scene_ids))

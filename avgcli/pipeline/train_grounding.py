@@ -5,18 +5,30 @@ Writes ``models/<name>/`` (``weights.pt`` state_dict, ``config.json``, ``vocab.j
 makes it ``active_models["grounding"]``. The default name is ``grounding-<width>-s<seed>``
 (``grounding-full-s0`` for ``--full``). Under ``torchrun`` every rank takes its share of the
 scene batches (DDP); rank 0 alone writes files and the manifest.
+
+After training, the selection's thresholds are set on the validation split
+(:mod:`avgcli.grounding.thresholds`) and the validation TRA is measured with them. A run
+whose validation TRA stays under the floor (``--min-val-tra``; by default
+:data:`RECIPE_FLOOR` where the recipe's numbers are known: the default schedule on at least
+:data:`RECIPE_MIN_SCENES` training scenes) is a collapsed run: it is kept and registered but not
+made active, trained again with another seed up to ``--retries`` times, and, if every try
+falls short, the step ends with one line and exit code 4.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from avgcli import distributed
-from avgcli.errors import UsageError
+from avgcli.errors import QualityError, UsageError
+from avgcli.fsio import atomic_write_text
 from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import ModelEntry
 from avgcli.tables import table_hash
@@ -37,6 +49,26 @@ class TrainGroundingConfig:
     out: str | None = None
     images_per_step: int | None = None
     lr: float | None = None
+    min_val_tra: float | None = None  # None: RECIPE_FLOOR where it applies, else no floor
+    retries: int = 1  # more tries with another seed after a run under the floor
+
+
+#: The default recipe reaches validation TRA 0.95-0.99 on the tour's and the demo's data sets
+#: (docs/results.md); a run under this floor has collapsed.
+RECIPE_FLOOR = 0.85
+#: The floor applies by default from this many training scenes (the tour records about 1 900).
+RECIPE_MIN_SCENES = 500
+#: A retry trains with seed + RETRY_SEED_STEP * k.
+RETRY_SEED_STEP = 1000
+
+
+def val_floor(cfg: TrainGroundingConfig, train_scenes: int) -> float:
+    """The validation TRA a run must reach: ``--min-val-tra``, else :data:`RECIPE_FLOOR` for
+    the default schedule on at least :data:`RECIPE_MIN_SCENES` training scenes, else 0."""
+    if cfg.min_val_tra is not None:
+        return cfg.min_val_tra
+    recipe = cfg.epochs is None and not cfg.full and cfg.width is None and cfg.lr is None
+    return RECIPE_FLOOR if recipe and train_scenes >= RECIPE_MIN_SCENES else 0.0
 
 
 def default_name(cfg: TrainGroundingConfig, seed: int) -> str:
@@ -47,21 +79,69 @@ def default_name(cfg: TrainGroundingConfig, seed: int) -> str:
 
 
 def run_train_grounding(
-    cfg: TrainGroundingConfig, progress: Progress | None = None
+    cfg: TrainGroundingConfig,
+    progress: Progress | None = None,
+    note: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Train, evaluate on ``val``, register the model. Returns the ``--json`` object
-    ``{"model_dir", "val_tra", "train_seconds", ...}``."""
-    from avgcli.grounding.evaluate import evaluate_split
-    from avgcli.grounding.train import TrainSettings, train_grounding
-
+    """Train, set the thresholds and evaluate on ``val``, register the model (see the module
+    docstring). Returns the ``--json`` object ``{"model_dir", "val_tra", "train_seconds",
+    "thresholds", "tries", ...}``; ``note`` hears the warning about a collapsed try."""
     ds = Dataset.open(cfg.dataset)
     check_writable(ds.root)  # before any work: the tracked protocol stays as checked out
-    data_hash = table_hash(ds, "scenes", "instructions")
     seed = cfg.seed if cfg.seed is not None else ds.manifest.provenance.seed
     if cfg.width is not None and not (0 < cfg.width <= 1):
         raise UsageError(f"--width {cfg.width} must lie in (0, 1]")
     if cfg.epochs is not None and cfg.epochs < 1:
         raise UsageError(f"--epochs {cfg.epochs} must be at least 1")
+    if cfg.min_val_tra is not None and not (0 <= cfg.min_val_tra <= 1):
+        raise UsageError(f"--min-val-tra {cfg.min_val_tra} must lie in [0, 1]")
+    if cfg.retries < 0:
+        raise UsageError(f"--retries {cfg.retries} must be at least 0")
+    tries: list[dict[str, Any]] = []
+    # under torchrun every rank would have to retry in step: one try there
+    retries = cfg.retries if int(os.environ.get("WORLD_SIZE", "1")) == 1 else 0
+    for k in range(retries + 1):
+        s_k = seed + RETRY_SEED_STEP * k
+        name = cfg.out or default_name(cfg, s_k)
+        if cfg.out and k:
+            name = f"{cfg.out}-retry{k}"
+        result = _train_once(ds, cfg, s_k, name, progress, resume=cfg.resume and k == 0)
+        if "val_tra" not in result:  # not the main rank
+            return result
+        tries.append({"seed": s_k, "model_dir": result["model_dir"], "val_tra": result["val_tra"]})
+        result["tries"] = tries
+        if result["val_tra"] >= result["val_floor"]:
+            return result
+        why = (
+            f"train-grounding: validation TRA {result['val_tra']:.3f} with seed {s_k} is far "
+            f"below what this recipe reaches (floor {result['val_floor']:.2f}): a collapsed run, "
+            f"kept in {result['model_dir']} but not made active"
+        )
+        if k < retries:
+            if note is not None:
+                note(f"warning: {why}; training again with seed {seed + RETRY_SEED_STEP * (k + 1)}")
+            continue
+        raise QualityError(
+            f"{why}; train again with another --seed, or set --min-val-tra to accept it"
+        )
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _train_once(
+    ds: Dataset,
+    cfg: TrainGroundingConfig,
+    seed: int,
+    name: str,
+    progress: Progress | None,
+    resume: bool,
+) -> dict[str, Any]:
+    """One training run with ``seed`` into ``models/<name>``; registers it, and makes it
+    active when its validation TRA reaches the floor."""
+    from avgcli.grounding.evaluate import evaluate_split
+    from avgcli.grounding.thresholds import calibrate_thresholds
+    from avgcli.grounding.train import CONFIG, TrainSettings, train_grounding
+
+    data_hash = table_hash(ds, "scenes", "instructions")
     settings = TrainSettings(seed=seed, full=cfg.full, width=cfg.width, photometric=cfg.photometric)
     if cfg.epochs is not None:
         settings.epochs = cfg.epochs
@@ -69,20 +149,28 @@ def run_train_grounding(
         settings.images_per_step = cfg.images_per_step
     if cfg.lr is not None:
         settings.lr = cfg.lr
-    name = cfg.out or default_name(cfg, seed)
     folder = ds.root / "models" / name
     t0 = time.perf_counter()
-    outcome = train_grounding(ds, folder, settings, cfg.device, cfg.resume, progress)
+    outcome = train_grounding(ds, folder, settings, cfg.device, resume, progress)
     info = distributed.init(cfg.device)
     result: dict[str, Any] = {"model_dir": str(folder), "train_seconds": round(outcome.seconds, 1)}
     if info.is_main:
-        val = evaluate_split(ds, outcome.net.cpu(), outcome.vocab, "val")
+        net = outcome.net.cpu()
+        thr = calibrate_thresholds(ds, net, outcome.vocab, "val")
+        net.cfg.min_detection = float(thr["min_detection"])
+        net.cfg.target_threshold = float(thr["target_threshold"])
+        atomic_write_text(folder / CONFIG, json.dumps(net.cfg.to_json(), indent=2) + "\n")
+        val = evaluate_split(ds, net, outcome.vocab, "val")
+        floor = val_floor(cfg, outcome.scenes)
         result["val_tra"] = val["tra_all"]
         result["val_tra_ci"] = val["tra_all_ci"]  # bootstrap over the validation scenes
         result["val_tra_by_scene"] = val["tra"]
         result["val_map50"] = val["map50"]
+        result["val_floor"] = floor
+        result["thresholds"] = thr
         result["steps"] = outcome.steps
         result["wall_seconds"] = round(time.perf_counter() - t0, 1)
+        tra = float(val["tra_all"]) if val["tra_all"] == val["tra_all"] else 0.0
         with ds.transaction() as m:  # others may have written meanwhile
             m.models[name] = ModelEntry(
                 kind="grounding",
@@ -92,7 +180,8 @@ def run_train_grounding(
                 metrics={"val_tra": float(val["tra_all"])}
                 | ({"val_map50": float(val["map50"])} if val["map50"] is not None else {}),
             )
-            m.active_models["grounding"] = name
+            if tra >= floor:
+                m.active_models["grounding"] = name
     distributed.barrier(info)
     distributed.shutdown(info)
     return result

@@ -1,0 +1,43 @@
+"""``avg check-bands``: a report's figures against expected bands (exit 1 when any is out)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from avgcli.cli.common import JsonOpt, handle_errors, out, print_json
+from avgcli.pipeline.bands import check_bands
+
+
+def command(
+    report: Annotated[Path, typer.Argument(help="Report folder (holds report.json).")],
+    bands: Annotated[
+        Path, typer.Option("--bands", help="Bands file: JSON {\"bands\": [{key, low, high}]}.")
+    ],
+    json_: JsonOpt = False,
+) -> None:
+    """Check every figure a bands file names in a report; exit 1 when one is out of its band
+    or missing. `make demo` checks its report with benchmarks/bands/demo.json; the quality gate
+    with benchmarks/bands/gate.json (docs/results.md says how each band was set)."""
+    with handle_errors():
+        results = check_bands(report, bands)
+        bad = [r for r in results if not r.ok]
+        if json_:
+            print_json({"report": str(report), "bands": str(bands), "ok": not bad,
+                        "checked": len(results), "out_of_band": len(bad),
+                        "results": [r.to_json() for r in results]})
+        else:
+            table = Table("figure", "value", "band", "", title=f"check-bands {escape(str(bands))}")
+            for r in results:
+                v = "missing" if r.value is None else f"{r.value:.3f}"
+                table.add_row(escape(r.what), v, f"[{r.low:.3f}, {r.high:.3f}]",
+                              "ok" if r.ok else "[bold red]OUT[/]")
+            out.print(table)
+            out.print(f"{len(results) - len(bad)} of {len(results)} figures within their bands",
+                      markup=False)
+        if bad:
+            raise typer.Exit(1)

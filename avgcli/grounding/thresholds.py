@@ -1,0 +1,85 @@
+"""The selection's two thresholds, set on the validation split after training.
+
+:func:`avgcli.grounding.infer.select` keeps the boxes whose detection score (objectness x class
+probability) reaches ``min_detection`` and, of the bottles among them, those whose target
+probability passes ``target_threshold``. The TRA rule asks for *every* referred bottle ("find
+the bottle with the pills" admits all of them), so one true bottle scoring 0.45 where the
+threshold is 0.5 fails the whole instruction, while the candidate head's mAP, which ranks
+boxes, does not notice. How confident a trained head is differs from run to run (seed,
+augmentation, the CPU's arithmetic): a fixed 0.5 turned a run whose boxes were right into one
+that missed a third of the targets. So after training the two thresholds are chosen on the
+validation split: the pair of :data:`DETECTION_GRID` x :data:`TARGET_GRID` with the highest
+validation TRA, ties broken towards 0.5 (the prior default). They are stored in the model's
+``config.json``; the test split plays no part.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any
+
+import numpy as np
+
+from avgcli.grounding.data import load_instructions, load_scenes
+from avgcli.grounding.infer import score_scenes, select
+from avgcli.grounding.model import GroundingNet
+from avgcli.grounding.parse import InstructionRefused, parse_instruction
+from avgcli.grounding.tra import reference_right
+from avgcli.grounding.vocab import Vocab
+from avgcli.manifest.io import Dataset
+
+DETECTION_GRID = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
+TARGET_GRID = (0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+def calibrate_thresholds(
+    ds: Dataset, net: GroundingNet, vocab: Vocab, split: str = "val", batch: int = 16
+) -> dict[str, Any]:
+    """Choose ``(min_detection, target_threshold)`` on ``split``; see the module docstring.
+
+    Returns ``{"min_detection", "target_threshold", "tra", "tra_at_default", "instructions"}``
+    (TRAs as fractions), or the defaults with ``"instructions": 0`` when the split is empty.
+    """
+    classes = net.cfg.classes
+    scenes = load_scenes(ds, (split,), classes)
+    instr = load_instructions(ds, scenes)
+    per_scene: dict[int, list[int]] = defaultdict(list)
+    for i, s in enumerate(instr.scene.tolist()):
+        per_scene[s].append(i)
+    items = []  # (scores, probs, parsed, true boxes, referred, true destination)
+    S = len(scenes.scene_ids)
+    for k in range(0, S, batch):
+        idx = list(range(k, min(S, k + batch)))
+        texts = [[instr.texts[i] for i in per_scene[s]] for s in idx]
+        for s, sc in zip(idx, score_scenes(net, vocab, scenes.images[idx], texts), strict=True):
+            n = len(scenes.ids[s])
+            for j, i in enumerate(per_scene[s]):
+                try:
+                    p = parse_instruction(instr.texts[i], ds.manifest)
+                except InstructionRefused:
+                    p = None
+                gd = int(instr.dest[i])
+                referred = instr.target[i][:n].nonzero().flatten().tolist()
+                items.append((sc, sc.probs[j], p, scenes.boxes[s][:n], referred,
+                              gd if gd >= 0 else None))  # fmt: skip
+    if not items:
+        return {"min_detection": 0.5, "target_threshold": 0.5, "tra": None,
+                "tra_at_default": None, "instructions": 0}  # fmt: skip
+
+    def tra(det: float, tgt: float) -> float:
+        ok = 0
+        for sc, probs, p, gt, referred, gd in items:
+            if p is None:
+                continue
+            cands, dest = select(sc, probs, classes, p.destination is not None,
+                                 p.relation is not None, threshold=tgt, min_detection=det)
+            ok += reference_right(sc.boxes, cands, dest, gt, referred, gd)
+        return ok / len(items)
+
+    grid = {(d, t): tra(d, t) for d in DETECTION_GRID for t in TARGET_GRID}
+    best = max(grid.values())
+    # the best TRA; among equals the pair nearest the prior default (0.5, 0.5)
+    d, t = min((k for k, v in grid.items() if np.isclose(v, best)),
+               key=lambda k: (abs(k[0] - 0.5) + abs(k[1] - 0.5), k))
+    return {"min_detection": d, "target_threshold": t, "tra": best,
+            "tra_at_default": grid.get((0.5, 0.5)), "instructions": len(items)}  # fmt: skip
