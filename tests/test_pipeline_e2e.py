@@ -71,7 +71,8 @@ def test_eval_offline_prints_table1_and_table3(
 @pytest.mark.slow
 def test_run_task_episodes_json_and_trace(trained: Path) -> None:
     out = avg("run-task", "-d", str(trained), "--scene", "1", "--episodes", "2")
-    assert set(out) == {"episodes", "policy", "otsr", "otsr_ci", "actions_per_task", "misses", "trace"}
+    keys = {"episodes", "policy", "otsr", "otsr_ci", "actions_per_task", "misses", "trace"}
+    assert set(out) == keys
     assert set(out["misses"]) == set(MISS_KINDS)
     assert out["episodes"] == 2 and 0.0 <= out["otsr"] <= 1.0
     low, high = out["otsr_ci"]
