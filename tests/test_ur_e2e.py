@@ -90,3 +90,44 @@ def test_ur_twin_run_task_episodes(ur_trained: Path, monkeypatch: pytest.MonkeyP
     clip = next(s["clip"] for s in steps if s["step"] == "perform")
     side = json.loads((trace / clip).with_suffix(".json").read_text())
     assert {"joint", "peak_wrist_velocity", "motion_start", "motion_end"} <= set(side["meta"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("driver", ["sim", "ur"])
+def test_run_task_compare_goes_on_after_a_wrong_destination(
+    ur_trained: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path, driver: str
+) -> None:
+    """`run-task --compare` whose grounding sends every bottle to a place with no bowl: each
+    system's episodes all run (none ends the run), each is failed with its miss counted."""
+    from avgcli.drivers.sim import SimDriver
+    from avgcli.drivers.ur import URDriver
+    from avgcli.grounding import infer
+
+    from .test_task_misses import Missing
+
+    cells: list[Any] = []
+    for cls in (URDriver, SimDriver):
+        real = cls.connect
+
+        def connecting(self: Any, _real: Any = real) -> None:
+            cells.append(self)
+            _real(self)
+
+        monkeypatch.setattr(cls, "connect", connecting)
+
+    class FreeTable:
+        def ground(self, rgb: Any, depth: Any, text: str) -> Any:
+            return Missing(cells[-1], "destination", "table").ground(rgb, depth, text)
+
+    monkeypatch.setattr(infer.Grounder, "load", classmethod(lambda cls, d, m: FreeTable()))
+    from avgcli.manifest.io import Dataset
+
+    opts = UR if driver == "ur" else ["--driver", "sim"]
+    best = Dataset.open(ur_trained).manifest.active_models["audio"]  # stands in for the paper's
+    out = avg("run-task", "-d", str(ur_trained), "--scene", "1", "--episodes", "3", "--compare",
+              "--paper-model", best, "--trace", str(tmp_path / "t"), *opts)
+    assert {r["system"] for r in out["compare"]} == {"paper", "no-audio", "ours"}
+    for r in out["compare"]:  # avg() asserts exit 0: no run ended on a DriverError
+        assert r["episodes"] == 3 and r["otsr"] == 0.0
+    blind = next(r for r in out["compare"] if r["system"] == "no-audio")
+    assert blind["misses"]["not_a_bowl"] == 3  # it places a bottle in every episode
