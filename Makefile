@@ -124,7 +124,9 @@ GATE_SCENES = for s in 1 2 3 4 5 6; do \
 	$(AVG) record -d $(GATE) --scene $$s --count $(GATE_COUNT) || exit 1; done
 GATE_AUDIO = $(AVG) train-audio -d $(GATE) --recipe paper --out audio-paper && \
 	$(AVG) train-audio -d $(GATE) --recipe best --out audio-best --members 1 --epochs 20
-GATE_GROUNDING = $(AVG) train-grounding -d $(GATE) --epochs 15 --min-val-tra 0.5 $(GATE_OPTS)
+# a collapsed run fails the gate at once (no retry with another seed to hide it)
+GATE_GROUNDING = $(AVG) train-grounding -d $(GATE) --epochs 15 --min-val-tra 0.8 --retries 0 \
+	$(GATE_OPTS)
 gate: LOGS = $(GATE)/logs
 gate: $(STAMP)
 	rm -rf $(GATE)
