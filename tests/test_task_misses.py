@@ -9,6 +9,7 @@ by kind, no error, the hand empty and every object still in the world.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
 from typing import Any
 
@@ -83,7 +84,7 @@ def listener(policy: str, contents: str) -> Any:
 
 def spot(layout: Layout, where: str) -> GroundedObject:
     """A grounded 'object' at free table, on another bottle (the last), or off the table."""
-    bottle = layout.bottles[0]
+    bottle = copy.copy(layout.bottles[0])  # in the hand: every bottle on the table is in the way
     if where == "off":
         xyz = (1.6, 0.9, 0.0)
     elif where == "object":

@@ -15,9 +15,11 @@ The test needs only the table camera's depth image and its calibration:
   a quarter of them the rim itself shows at that height, and inside the rim some floor lies at
   least :data:`FLOOR_BELOW_RIM_M` below it or (a bowl full of bottles) most of the inside stands
   3 cm above the rim and the rim shows in at least half of the sectors;
-* **table**: inside the bottle's footprint plus a clearance (``r <= bottle_radius +
-  clearance``) no point stands higher than :data:`FLAT_H` (98th percentile);
-* **occupied**: neither; **unseen**: fewer than half the footprint's pixels have depth;
+* **table**: of the measured points above the bottle's footprint plus a clearance
+  (``r <= bottle_radius + clearance``) none stands higher than :data:`FLAT_H` (98th
+  percentile);
+* **occupied**: neither; **unseen**: fewer points lie above the footprint than half the pixels
+  that would show it on an empty table (no depth there, or a taller neighbour in front);
   **off_table**: the target lies outside the table region the camera sees.
 
 Units: metres and pixels throughout; the thresholds fit the paper's bowls (14 cm across,
@@ -78,17 +80,18 @@ def classify_place(
     r = np.hypot(dx, dy)
     h = pts[..., 2] - table_z
     valid = np.isfinite(h)
-    # the footprint as the table plane sees it: every pixel whose ray meets it there
+    # the footprint: pixels whose ray meets the table plane within it (what an empty table
+    # shows there), and the measured points whose robot-frame position lies above it (a
+    # neighbour's top seen in front of the spot is not there)
     foot_r = r_b + clearance
-    plane = _plane_distance(camera, x, y, table_z)
-    in_foot = plane <= foot_r
-    seen = valid & in_foot
-    if in_foot.sum() == 0 or seen.sum() < 0.5 * in_foot.sum():
-        return Surface(UNSEEN, f"{int(seen.sum())} of {int(in_foot.sum())} pixels have depth")
+    in_foot = _plane_distance(camera, x, y, table_z) <= foot_r
+    above = valid & (r <= foot_r)
+    if in_foot.sum() == 0 or above.sum() < 0.5 * in_foot.sum():
+        return Surface(UNSEEN, f"{int(above.sum())} of {int(in_foot.sum())} pixels show the place")
     bowl = _bowl(r, h, valid, np.arctan2(dy, dx))
     if bowl is not None:
         return bowl
-    top = float(np.percentile(h[seen], 98))
+    top = float(np.percentile(h[above], 98))
     if top <= FLAT_H:
         return Surface(TABLE, f"free table: highest point {top * 1e3:.0f} mm")
     return Surface(OCCUPIED, f"an object stands {top * 1e3:.0f} mm high there")

@@ -107,8 +107,9 @@ def restore(layout: Layout, bottle: SceneObject, camera: Camera) -> None:
     update_boxes(layout, camera)
 
 
-#: Gap kept between a bottle set down on free table and its neighbours' bounding circles (m).
-SET_DOWN_CLEARANCE_M = 0.005
+#: Gap kept between a bottle set down on free table and its neighbours' bounding circles (m),
+#: the clearance the ur driver's depth test asks for (:mod:`avgcli.drivers.surface`).
+SET_DOWN_CLEARANCE_M = 0.012
 
 
 def blocked_at(layout: Layout, bottle: SceneObject, xy: tuple[float, float],
