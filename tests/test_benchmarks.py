@@ -36,7 +36,7 @@ SCRIPTS: dict[str, list[str]] = {
     "sim_cell_snr.py": ["--bottles", "1", "--contents", "hawthorn"],
     "sim_scenes_figure.py": ["--out", "{tmp}/sim_scenes.png"],
     "sim_spectrograms.py": ["--out", "{tmp}/sim_spectrograms.png"],
-    "text_blind.py": ["-d", "{gds}", "--json"],
+    "text_blind.py": ["-d", "{gds}"],
 }
 
 

@@ -151,7 +151,9 @@ def test_the_gate_bands_name_figures_the_report_holds(trained: Path, tmp_path: P
     from .conftest import REPO
 
     rep = tmp_path / "rep"
-    avg("eval-offline", "-d", str(trained), "--compare", "--report", str(rep))
+    best = Dataset.open(trained).manifest.active_models["audio"]  # stands in for the paper's
+    avg("eval-offline", "-d", str(trained), "--compare", "--paper-model", best, "--report",
+        str(rep))
     values = json.loads((rep / "report.json").read_text())
     present = {str(s) for s in values["grounding"]["tra"]}
     checked = 0
