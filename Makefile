@@ -41,7 +41,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 schema: $(STAMP)
-	$(BIN)/python -m avgcli.manifest.export
+	$(BIN)/python -m avgcli.cli.docs
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/record_speed.py

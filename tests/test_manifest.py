@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_schema_file_matches_models() -> None:
     assert SCHEMA_PATH.read_text() == schema_text(), (
         "schemas/manifest.schema.json drifted from avgcli/manifest/schema.py; "
-        "run `make schema` (python -m avgcli.manifest.export)"
+        "run `make schema` (python -m avgcli.cli.docs)"
     )
 
 
@@ -154,8 +154,7 @@ def test_manifest_doc_matches_models() -> None:
 
 
 def test_cli_doc_matches_commands() -> None:
-    from avgcli.cli.docs import cli_doc_text
-    from avgcli.manifest.export import CLI_DOC_PATH
+    from avgcli.cli.docs import CLI_DOC_PATH, cli_doc_text
 
     assert CLI_DOC_PATH.read_text() == cli_doc_text(), "run `make schema` to regenerate docs/cli.md"
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import typer
 
 INTRO = """# The `avg` command line
@@ -86,3 +89,22 @@ def cli_doc_text() -> str:
         if ex:
             parts.append("\nExamples:\n\n```bash\n" + "\n".join(ex) + "\n```")
     return "\n".join(parts) + "\n"
+
+
+CLI_DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
+
+
+def main() -> int:
+    """``make schema``: the data layer's generated files (:mod:`avgcli.manifest.export`), then
+    docs/cli.md from the commands."""
+    from avgcli.fsio import atomic_write_text
+    from avgcli.manifest import export
+
+    export.main()
+    atomic_write_text(CLI_DOC_PATH, cli_doc_text())
+    print(f"wrote {CLI_DOC_PATH.relative_to(export.REPO)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

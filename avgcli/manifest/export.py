@@ -1,6 +1,7 @@
-"""Regenerate the checked-in schema, the paper manifest, docs/manifest.md and docs/cli.md.
+"""Regenerate the checked-in schema, the paper manifest and docs/manifest.md.
 
-Run ``python -m avgcli.manifest.export`` (or ``make schema``) after changing
+``make schema`` (``python -m avgcli.cli.docs``) runs this and also writes docs/cli.md; run it
+after changing
 :mod:`avgcli.manifest.schema`; a test fails while the files drift from the code.
 """
 
@@ -41,7 +42,7 @@ Every data set folder holds one `manifest.json`; every `avg` command reads it an
 back atomically. It is validated on load against the pydantic models in
 `avgcli/manifest/schema.py`, which are the single source of truth: the JSON Schema
 `schemas/manifest.schema.json` and this page are generated from them
-(`make schema`, i.e. `python -m avgcli.manifest.export`), and a test fails when they drift.
+(`make schema`), and a test fails when they drift.
 
 An invalid manifest is reported by the path of its first bad field, e.g.
 `manifest.json: actions[2].angular_velocity: must be > 0`. Unknown fields are errors.
@@ -119,17 +120,13 @@ def manifest_doc_text() -> str:
 
 
 MANIFEST_DOC_PATH = REPO / "docs" / "manifest.md"
-CLI_DOC_PATH = REPO / "docs" / "cli.md"
 
 
 def main() -> int:
     atomic_write_text(SCHEMA_PATH, schema_text())
     atomic_write_text(PAPER_MANIFEST_PATH, paper_manifest_text())
     atomic_write_text(MANIFEST_DOC_PATH, manifest_doc_text())
-    from avgcli.cli.docs import cli_doc_text
-
-    atomic_write_text(CLI_DOC_PATH, cli_doc_text())
-    for p in (SCHEMA_PATH, PAPER_MANIFEST_PATH, MANIFEST_DOC_PATH, CLI_DOC_PATH):
+    for p in (SCHEMA_PATH, PAPER_MANIFEST_PATH, MANIFEST_DOC_PATH):
         print(f"wrote {p.relative_to(REPO)}")
     return 0
 

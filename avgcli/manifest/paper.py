@@ -5,7 +5,7 @@ Manipulation": 12 contents, four actions at 3.14 rad/s (8 rad/s^2 ramp), 20 take
 content x action at 20-80 % fill, MFCC with a 30 ms Hamming window, 15 ms hop and 21
 coefficients, three instruction types with test sets of 288/288/36 (Table II), six scene
 types (Table III: 1-2 existence, 3-4 classification, 5-6 exploratory).
-Regenerate with ``python -m avgcli.manifest.export``.
+Regenerate with ``make schema``.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ A data set is a folder with one ``manifest.json`` in it. The manifest says what 
 is (contents, actions, audio and camera settings, scene types, instruction templates), what
 has been recorded into it (``recordings``), and what later steps made of it (``tables``,
 ``models``). These pydantic models are the single source of truth: the JSON Schema in
-``schemas/manifest.schema.json`` is generated from them (``python -m avgcli.manifest.export``).
+``schemas/manifest.schema.json`` is generated from them (``make schema``).
 
 Units: seconds, metres, radians, hertz, unless a field name says otherwise. Paths stored in a
 manifest are POSIX paths relative to the data set folder and may not leave it.
