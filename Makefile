@@ -114,7 +114,7 @@ clean-demo:
 # The quality gate (CI runs it after `make test`): the README's tour at a reduced size that
 # still learns (camera at 128 px, 250 scenes per type, the default look), on a seed of its own,
 # then its figures against bands set from several seeds (benchmarks/bands/gate.json; what each
-# band is and how it was set: docs/results.md). About 12 minutes on two cores.
+# band is and how it was set: docs/results.md). 10 to 16 minutes on two cores.
 GATE      ?= datasets/gate
 GATE_SEED ?= 2027
 GATE_OPTS ?=
