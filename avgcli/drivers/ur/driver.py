@@ -459,16 +459,8 @@ class URDriver(Driver):
                 "bottle was put back"
             )
         if surface is not None and surface.kind == TABLE_SURFACE:
-            top = self._picked[2]  # the bottle's top stands as high as where it was picked
-            legs = self._chain_leaning(
-                (x, y, top), [("set down approach", s.approach),
-                              ("set down descend", -s.grasp_depth + 0.005),
-                              ("set down retreat", s.approach)]
-            )
-            self._run(legs[:2])
-            self.hand.open()
-            self._holding, self._picked = False, None
-            self._run(legs[2:])
+            # upright on the table: its top as high as where it was picked
+            self._stand_at((x, y, self._picked[2]), "set down")
             return PLACED_ON_TABLE
         legs = self._chain_leaning(
             (x, y, z), [("place over bowl", s.drop_height),
@@ -495,11 +487,16 @@ class URDriver(Driver):
         self._require()
         if not self._holding or self._picked is None:
             raise DriverError("ur: put_back without a bottle picked from the table")
+        self._stand_at(self._picked, "put back")
+
+    def _stand_at(self, top: tuple[float, float, float], what: str) -> None:
+        """Stand the held bottle upright with its top at ``top`` (m): approach from above,
+        descend to 5 mm above the grasp height, open, retreat; every leg checked first."""
         s = self.settings
         legs = self._chain_leaning(
-            self._picked, [("put back approach", s.approach),
-                           ("put back descend", -s.grasp_depth + 0.005),
-                           ("put back retreat", s.approach)]
+            top, [(f"{what} approach", s.approach),
+                  (f"{what} descend", -s.grasp_depth + 0.005),
+                  (f"{what} retreat", s.approach)]
         )
         self._run(legs[:2])
         self.hand.open()
