@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avgcli.camera import depth_to_points, visible_table_region
+from avgcli.camera import depth_to_points, table_depth_image, visible_table_region
 from avgcli.manifest.schema import Camera
 
 RIM_R = (0.045, 0.10)
@@ -98,12 +98,10 @@ def classify_place(
 
 
 def _plane_distance(camera: Camera, x: float, y: float, table_z: float) -> np.ndarray:
-    """(H, W) horizontal distance from ``(x, y)`` of where each pixel's ray meets the table."""
-    from avgcli.camera import pixel_grid, pixel_to_robot, table_depth
-
-    uv = pixel_grid(camera)
-    p = pixel_to_robot(camera, uv, table_depth(camera, uv, table_z))
-    return np.hypot(p[:, 0] - x, p[:, 1] - y).reshape(camera.height, camera.width)
+    """(H, W) horizontal distance from ``(x, y)`` of where each pixel's ray meets the table
+    (the empty table's depth image is cached by :func:`avgcli.camera.table_depth_image`)."""
+    p = depth_to_points(camera, table_depth_image(camera, table_z))
+    return np.hypot(p[..., 0] - x, p[..., 1] - y)
 
 
 def _bowl(r: np.ndarray, h: np.ndarray, valid: np.ndarray, angle: np.ndarray) -> Surface | None:
