@@ -58,6 +58,31 @@ DeviceOpt = Annotated[
     str,
     typer.Option("--device", help="Torch device: cpu, cuda, cuda:N or auto (cuda if present)."),
 ]
+ConfidenceOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--confidence",
+        help="Active listening stops on a bottle once P(target) or P(not target) reaches P "
+        "(0.5 < P < 1; default: the manifest's audio.active_threshold).",
+    ),
+]
+MaxActionsOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--max-actions",
+        help="Active listening performs at most N sound-making actions per bottle, an action "
+        "again once N > 4 (default: the manifest's audio.active_max_actions).",
+    ),
+]
+CalibrateOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--calibrate/--no-calibrate",
+        help="Active listening: temperature-scale the model's posteriors, fitted on the "
+        "validation split (default: the manifest's audio.active_calibrate).",
+        show_default=False,
+    ),
+]
 ResumeOpt = Annotated[
     bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
 ]

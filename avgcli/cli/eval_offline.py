@@ -8,8 +8,11 @@ from typing import Annotated
 import typer
 
 from avgcli.cli.common import (
+    CalibrateOpt,
+    ConfidenceOpt,
     DatasetOpt,
     JsonOpt,
+    MaxActionsOpt,
     fail,
     handle_errors,
     note,
@@ -18,6 +21,7 @@ from avgcli.cli.common import (
     progress_bar,
 )
 from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
+from avgcli.pipeline.systems import ListenSettings
 
 
 def command(
@@ -118,6 +122,17 @@ def command(
             "(TYPE<TAB>TEMPLATE a line; docs/grounding.md).",
         ),
     ] = None,
+    same_grounding: Annotated[
+        bool,
+        typer.Option(
+            "--same-grounding",
+            help="--compare: the paper's system grounds as ours does (with the relation "
+            "check), so the difference is the listening's alone.",
+        ),
+    ] = False,
+    confidence: ConfidenceOpt = None,
+    max_actions: MaxActionsOpt = None,
+    calibrate: CalibrateOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -159,6 +174,8 @@ def command(
             phrasings=phrasings,
             shift=shift,
             shift_seed=shift_seed,
+            listen=ListenSettings(confidence, max_actions, calibrate),
+            same_grounding=same_grounding,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):
             fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)

@@ -10,10 +10,13 @@ from rich.markup import escape
 from rich.table import Table
 
 from avgcli.cli.common import (
+    CalibrateOpt,
+    ConfidenceOpt,
     DatasetOpt,
     DriverOpt,
     DriverOptsOpt,
     JsonOpt,
+    MaxActionsOpt,
     SeedOpt,
     add_row,
     console,
@@ -26,6 +29,7 @@ from avgcli.cli.common import (
 from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
 from avgcli.drivers.registry import parse_options
 from avgcli.pipeline.run_task import PolicyReport, RunTaskConfig, RunTaskResult, run_task
+from avgcli.pipeline.systems import ListenSettings
 from avgcli.stats import fmt, fmt_points
 
 PAPER_ONLINE = (
@@ -177,9 +181,9 @@ def command(
     grounding_model: Annotated[
         Path | None, typer.Option("--grounding-model", help="Grounding model folder.")
     ] = None,
-    threshold: Annotated[
-        float | None, typer.Option("--threshold", help="Active policy: stop at this posterior.")
-    ] = None,
+    confidence: ConfidenceOpt = None,
+    max_actions: MaxActionsOpt = None,
+    calibrate: CalibrateOpt = None,
     report: Annotated[
         Path | None,
         typer.Option("--report", help="Add the results as a section of this report folder."),
@@ -224,7 +228,7 @@ def command(
             driver_options=parse_options(list(driver_opt or [])),
             audio_model=audio_model,
             grounding_model=grounding_model,
-            threshold=threshold,
+            listen=ListenSettings(confidence, max_actions, calibrate),
             trace_dir=trace,
             paper_model=paper_model,
             phrasings=phrasings,

@@ -3,7 +3,9 @@
 It serves *recorded* data instead of touching hardware. Scenes come from the data set's
 recorded scene snapshots; when a bottle is picked and an action performed, it returns one
 recorded clip of that bottle's true contents and that action, drawn from the pool of the
-chosen split (default: test), so a closed-loop run can be replayed offline.
+chosen split (default: test), so a closed-loop run can be replayed offline. An action performed
+again on the same bottle hears a clip of the pool it has not heard yet (drawn without
+replacement); only once every clip of the pool was heard does one repeat (``meta["replayed"]``).
 
 Options (``--driver-opt key=value``):
     dataset: the data set folder to serve from (required).
@@ -49,7 +51,7 @@ class ReplayDriver(Driver):
         self._held: SceneObject | None = None
         self._held_contents: str | None = None
         self._seed = 0
-        self._draws: dict[tuple[str, str], int] = {}
+        self._draws: dict[tuple[str, str], list[int]] = {}  # pool indices heard so far
 
     # -- pools -----------------------------------------------------------------------------
     def pools(self) -> dict[tuple[str, str], list[str]]:
@@ -138,11 +140,18 @@ class ReplayDriver(Driver):
             )
         held_id = self._held.id if self._held is not None else "hand"
         # The n-th clip of one bottle and action is the same whatever was performed before, so
-        # two policies that listen in another order or fewer times hear the same clips.
-        n = self._draws.get((held_id, action.name), 0)
-        self._draws[(held_id, action.name)] = n + 1
-        rng = np.random.default_rng(stable_seed(self._seed, held_id, action.name, n))
-        rel = pool[int(rng.integers(len(pool)))]
+        # two policies that listen in another order or fewer times hear the same clips; an
+        # action performed again hears a clip not heard yet (a repeat only once all were).
+        heard = self._draws.setdefault((held_id, action.name), [])
+        rng = np.random.default_rng(stable_seed(self._seed, held_id, action.name, len(heard)))
+        fresh = [i for i in range(len(pool)) if i not in heard]
+        replayed = not fresh
+        if replayed:
+            fresh = list(range(len(pool)))
+            del heard[:]  # a new round over the pool
+        pick = fresh[int(rng.integers(len(fresh)))]
+        heard.append(pick)
+        rel = pool[pick]
         samples, sr = sf.read(self.ds.path(rel), dtype="float32", always_2d=False)
         if samples.ndim == 2:
             samples = samples.mean(axis=1)
@@ -152,7 +161,7 @@ class ReplayDriver(Driver):
             action=action.name,
             started=now(),
             duration_s=len(samples) / sr,
-            meta={"contents": self._held_contents, "source": rel},
+            meta={"contents": self._held_contents, "source": rel, "replayed": replayed},
         )
 
     def place(self, target: Target) -> None:

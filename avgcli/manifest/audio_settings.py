@@ -69,7 +69,26 @@ class AudioSettings(StrictModel):
         0.97,
         gt=0.5,
         lt=1.0,
-        description="Active listening stops once P(target) or P(not target) reaches this.",
+        description="Active listening stops once P(target) or P(not target) reaches this "
+        "(run-task and eval-offline: --confidence).",
+    )
+    active_max_actions: int = Field(
+        4,
+        ge=1,
+        le=32,
+        description="Active listening performs at most this many sound-making actions per "
+        "bottle, no action more than ceil(N / 4) times (--max-actions).",
+    )
+    active_calibrate: bool = Field(
+        True,
+        description="Active listening scales the model's posteriors by the temperature fitted "
+        "on the validation split before they enter the belief.",
+    )
+    active_scene_rules: bool = Field(
+        True,
+        description="Active listening uses what the instruction implies about the table: at "
+        "least one holder for a classification, an even prior for a yes/no question, the most "
+        "likely bottle placed when every one was rejected (docs/task.md).",
     )
 
 

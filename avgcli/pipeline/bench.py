@@ -238,6 +238,15 @@ def run_bench(
         report.set("bench.table1" if not models.get("compare") else "bench.compare",
                    out.get("table1") or out["compare"])
         md.append(f"{title}\n\n{table}")
+        if models.get("compare"):
+            from avgcli.pipeline.listening import listening_section
+
+            out["listening"], text = listening_section(
+                parent, bench, "all", report, models.get("listen"), models.get("paper_model"),
+                models.get("model"), f"{head}: listening, decisions against actions",
+                prefix="bench_",
+            )  # fmt: skip
+            md.append(text)
     if parts.get("grounding"):
         from avgcli.grounding.evaluate import evaluate_grounding
         from avgcli.pipeline.models import model_dir
@@ -267,6 +276,8 @@ def run_bench(
             grounding_model=models.get("grounding"),
             limit=models.get("limit"),
             paper_model=models.get("paper_model"),
+            listen=models.get("listen"),
+            same_grounding=bool(models.get("same_grounding")),
             clip_split="all",
             model_dataset=parent.root,
         )

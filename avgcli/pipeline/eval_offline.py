@@ -23,6 +23,7 @@ from typing import Any
 from avgcli.errors import UsageError, on_disk_full
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
+from avgcli.pipeline.systems import ListenSettings
 from avgcli.report import Report
 from avgcli.stats import fmt
 
@@ -50,6 +51,8 @@ class EvalOfflineConfig:
     phrasings: Path | None = None  # re-word the test instructions with this file's phrasings
     shift: bool = False  # also score grounding on shifted-look test scenes (pipeline.shift)
     shift_seed: int | None = None  # another shift set from this seed (DATASET/shift-seedN)
+    listen: ListenSettings | None = None  # active listening: --confidence, --max-actions
+    same_grounding: bool = False  # --compare: both systems ground as ours (listening alone)
 
 
 @on_disk_full(  # a bench set being recorded says more (record resumes)
@@ -68,6 +71,8 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--rrd logs the grounding test scenes; it does not go with --audio-only")
     if cfg.observer is not None and cfg.scene is not None:
         raise UsageError("--rrd logs the grounding test scenes of all types; drop --scene")
+    if cfg.same_grounding and not cfg.compare:
+        raise UsageError("--same-grounding goes with --compare")
     if cfg.paper_model is not None and not cfg.compare:
         raise UsageError("--paper-model names the paper system's model; it goes with --compare")
     if not cfg.bench and (cfg.bench_seed is not None or cfg.bench_scale != 10):
@@ -115,6 +120,16 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         )
         md.append(audio.pop("markdown"))
         out.update({k: v for k, v in audio.items() if k != "report_dir"})
+        if cfg.compare:  # how each system's listening decides a bottle, and calibration
+            from avgcli.pipeline.listening import listening_section
+
+            rep = Report(report_dir, title=f"avg eval-offline: {ds.manifest.name}")
+            out["listening"], text = listening_section(
+                ds, ds, cfg.split, rep, cfg.listen, cfg.paper_model, cfg.model,
+                f"Listening: decisions against actions, calibration ({cfg.split} split)",
+            )  # fmt: skip
+            rep.write()
+            md.append(text)
     scored: dict[tuple[str, str], Any] = {}  # the test split scored once, for Table III too
     if want_grounding or (want_table3 and cfg.scene is None):
         from avgcli.grounding.evaluate import evaluate_grounding
@@ -158,6 +173,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 # re-worded instructions are grounded again (their texts are drawn anew)
                 scored=scored if scored and rewrite is None else None,
                 rewrite=rewrite,
+                listen=cfg.listen,
             ),
             progress=progress,
         )
@@ -218,6 +234,8 @@ def _bench(
             "method": cfg.method,
             "model": cfg.model,
             "paper_model": cfg.paper_model,
+            "listen": cfg.listen,
+            "same_grounding": cfg.same_grounding,
             "grounding": cfg.grounding_model,
             "scene": cfg.scene,
             "limit": cfg.limit,
@@ -257,6 +275,8 @@ def _table3_compare(
             paper_model=cfg.paper_model,
             scored=scored or None,
             rewrite=rewrite,
+            listen=cfg.listen,
+            same_grounding=cfg.same_grounding,
         ),
         progress=progress,
     )

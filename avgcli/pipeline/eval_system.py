@@ -30,6 +30,7 @@ from avgcli.errors import UsageError
 from avgcli.grounding.parse import InstructionRefused
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir
+from avgcli.pipeline.systems import ListenSettings, with_relations
 from avgcli.seeding import stable_seed
 from avgcli.stats import clustered_ci, fmt, fmt_points, paired_difference
 from avgcli.tables import read_table
@@ -57,6 +58,10 @@ class Table3Config:
     model_dataset: Path | None = None  # whose models and val split to use (default: dataset)
     # row -> the sentence to use instead (``--phrasings``; None leaves the instruction out)
     rewrite: Callable[[dict[str, Any]], str | None] | None = None
+    listen: ListenSettings | None = None  # active listening: confidence, budget, calibration
+    #: --compare: every system grounds as ours does (the relation check on), so the difference
+    #: is the listening's alone; default: each system its own grounding (systems.RELATIONS)
+    same_grounding: bool = False
 
 
 def decode_scene(row: dict[str, Any], depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -72,12 +77,12 @@ def run_table3(cfg: Table3Config, progress: Progress | None = None) -> list[dict
     """Table III rows: ``{"scene", "type", "tra", "tra_ci", "ara", "ara_ci", "otsr",
     "otsr_ci", "n", "actions_per_task"}`` per scene type, for ``cfg.policy`` with
     ``cfg.audio_model`` (default: the active model)."""
-    from avgcli.pipeline.run_task import make_listener
+    from avgcli.pipeline.systems import make_listener
 
     ds = Dataset.open(cfg.dataset)
     mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
     audio_dir = model_dir(mds, "audio", cfg.audio_model, "--model")
-    listener = make_listener(cfg.policy, mds, audio_dir, None)
+    listener = make_listener(cfg.policy, mds, audio_dir, cfg.listen)
     return _evaluate(cfg, ds, {"system": listener}, progress)[0]["system"]
 
 
@@ -98,8 +103,9 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
     ds = Dataset.open(cfg.dataset)
     mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
     systems = pick_systems(mds, cfg.paper_model, cfg.audio_model, "--model", no_audio=False)
-    listeners = {s.name: build_listener(s, mds) for s in systems}
-    rows, paired, raw = _evaluate(cfg, ds, listeners, progress)
+    listeners = {s.name: build_listener(s, mds, cfg.listen) for s in systems}
+    relations = {s.name: s.relations or cfg.same_grounding for s in systems}
+    rows, paired, raw = _evaluate(cfg, ds, listeners, progress, relations)
     gain = []
     for st_id in sorted(raw["ours"]):
         o, p = raw["ours"][st_id], raw["paper"][st_id]
@@ -113,11 +119,18 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
                 "n": len(o["otsr"]),
             }
         )
+    described = []
+    for s in systems:
+        desc = s.to_json()
+        if cfg.same_grounding:
+            desc["grounding"] = "network + relation check (--same-grounding)"
+        described.append(desc)
     return {
         **rows,
         "ours_minus_paper": gain,
-        "systems": [s.to_json() for s in systems],
+        "systems": described,
         "paired": paired,
+        "same_grounding": cfg.same_grounding,
     }
 
 
@@ -150,20 +163,28 @@ class _Logged(ReplayDriver):
     def __init__(self, options: dict[str, Any]) -> None:
         super().__init__(options)
         self.heard: dict[tuple[str, str, int], str] = {}
+        self.replayed = 0  # clips served again after their pool was exhausted
 
     def perform(self, action: ActionSpec) -> Any:
         clip = super().perform(action)
         held = self._held.id if self._held is not None else "hand"
         n = sum(1 for k in self.heard if k[:2] == (held, action.name))
         self.heard[(held, action.name, n)] = str(clip.meta.get("source"))
+        self.replayed += int(bool(clip.meta.get("replayed")))
         return clip
 
 
 def _evaluate(
-    cfg: Table3Config, ds: Dataset, listeners: dict[str, Any], progress: Progress | None
+    cfg: Table3Config,
+    ds: Dataset,
+    listeners: dict[str, Any],
+    progress: Progress | None,
+    relations: dict[str, bool] | None = None,
 ) -> tuple[dict[str, list[dict[str, Any]]], dict[str, int], dict[str, Any]]:
-    """Rows per system name of ``listeners``, each instruction grounded once and every system
-    run on it from the same start (scene, episode seed, clip draws)."""
+    """Rows per system name of ``listeners``, each instruction scored once and every system
+    run on it from the same start (scene, episode seed, clip draws). ``relations``: per
+    system, whether its grounding checks a relational reference by geometry (default: yes);
+    the selection is then made per system from the same scores."""
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
     from avgcli.grounding.tables import layout_from_objects
@@ -172,9 +193,9 @@ def _evaluate(
     if m.camera is None:
         raise UsageError("the data set has no camera settings; Table III needs scenes")
     mds = Dataset.open(cfg.model_dataset) if cfg.model_dataset is not None else ds
-    grounder = Grounder.load(
-        model_dir(mds, "grounding", cfg.grounding_model, "--grounding-model"), m
-    )
+    net = Grounder.load(model_dir(mds, "grounding", cfg.grounding_model, "--grounding-model"), m)
+    rel = {name: (relations or {}).get(name, True) for name in listeners}
+    grounders = {flag: with_relations(net, flag) for flag in set(rel.values())}
     scenes = {r["scene_id"]: r for r in read_table(ds, "scenes").to_pylist()}
     instr = _test_instructions(cfg, ds)
     driver = _Logged({"dataset": str(ds.root), "split": cfg.clip_split})
@@ -203,11 +224,13 @@ def _evaluate(
             truth = truth_from_instruction(row)
             hit = cfg.scored.get((row["scene_id"], row["text"])) if cfg.scored else None
             try:
-                if hit is not None:  # scored already by the grounding evaluation: not again
-                    parsed = parse_instruction(row["text"], m)
-                    grounding = grounder.from_scores(hit[0], hit[1], parsed, depth, rgb)
-                else:
-                    grounding = grounder.ground(rgb, depth, row["text"])
+                groundings = {}
+                for flag, g in grounders.items():
+                    if hit is not None:  # scored already by the grounding evaluation: reuse
+                        parsed = parse_instruction(row["text"], m)
+                        groundings[flag] = g.from_scores(hit[0], hit[1], parsed, depth, rgb)
+                    else:
+                        groundings[flag] = g.ground(rgb, depth, row["text"])
             except InstructionRefused:  # a re-worded sentence the parse refuses: a miss
                 for name in listeners:
                     st = stats[name][int(row["scene_type"])]
@@ -216,16 +239,17 @@ def _evaluate(
                     st["actions"].append(0.0)
                     st["scene"].append(row["scene_id"])
                 continue
-            tra = float(grounding_correct(grounding, truth, layout))
+            tras = {f: float(grounding_correct(g, truth, layout)) for f, g in groundings.items()}
             heard: list[dict[tuple[str, str, int], str]] = []
             for name, listener in listeners.items():
                 driver.use_scene(rgb, depth, layout, ep_seed)  # the same start for each system
                 driver.heard = {}
                 rng = np.random.default_rng(ep_seed)
+                grounding = groundings[rel[name]]
                 ep = run_episode(driver, _Fixed(grounding), listener, actions, row["text"], rng)
                 heard.append(driver.heard)
                 st = stats[name][int(row["scene_type"])]
-                st["tra"].append(tra)
+                st["tra"].append(tras[rel[name]])
                 st["ara"].extend(float(c) for c in ep.audio_correct)
                 st["ara_scene"].extend(row["scene_id"] for _ in ep.audio_correct)
                 st["otsr"].append(float(judge(ep, truth, driver.layout)))
@@ -237,6 +261,7 @@ def _evaluate(
                 paired["mismatched_clips"] += sum(heard[0][c] != other[c] for c in common)
         if progress is not None:
             progress(len(instr), len(instr), "done")
+        paired["replayed_clips"] = driver.replayed
     finally:
         driver.disconnect()
     return {name: _rows(m, st) for name, st in stats.items()}, paired, stats
@@ -349,7 +374,8 @@ def table3_compare_markdown(result: dict[str, Any]) -> str:
         g = gain.get(sc)
         if g is not None:
             lines.append(
-                f"| scene{sc} | {kind} | **ours − paper's system** | (same grounding) | | "
+                f"| scene{sc} | {kind} | **ours − paper's system** | "
+                f"{_tra_gain(ours[sc], r) if sc in ours else ''} | | "
                 f"**{fmt_points(g['otsr'], g.get('otsr_ci'))}** | "
                 f"{g['actions_per_task']:+.2f} | {g['n']} |"
             )
@@ -357,8 +383,9 @@ def table3_compare_markdown(result: dict[str, Any]) -> str:
     pair = result.get("paired", {})
     return "\n".join(lines) + (
         f"\n\nSystems: {used}. Both ran on the same {pair.get('instructions', '?')} "
-        f"instructions, groundings and clip draws ({pair.get('shared_clips', 0)} clips heard by "
-        f"both, {pair.get('mismatched_clips', 0)} differing). {CI_NOTE} The difference is "
+        f"instructions, detections and clip draws ({pair.get('shared_clips', 0)} clips heard "
+        f"by both, {pair.get('mismatched_clips', 0)} differing, "
+        f"{pair.get('replayed_clips', 0)} served again). {CI_NOTE} The difference is "
         "paired by instruction: Newcombe's interval for paired proportions at the same "
         "effective sample size."
     )
@@ -371,5 +398,11 @@ def _num(x: float | None) -> str:
 def _describe(s: dict[str, Any]) -> str:
     return (
         f"{s['system']} = model `{s['model']}` (recipe {s['recipe']}, {s['chosen_by']}), "
-        f"{s['policy']} listening, {s['method']}"
+        f"{s['policy']} listening, {s['method']}; grounding: {s.get('grounding', '?')}"
     )
+
+
+def _tra_gain(ours: dict[str, Any], paper: dict[str, Any]) -> str:
+    """TRA of ours − the paper's system, in points ("same grounding" when equal)."""
+    d = float(ours["tra"]) - float(paper["tra"])
+    return "(same grounding)" if abs(d) < 1e-12 else f"{100 * d:+.1f} pts"

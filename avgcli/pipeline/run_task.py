@@ -28,7 +28,7 @@ from avgcli.pipeline.draw import draw_instruction
 from avgcli.pipeline.models import model_dir
 from avgcli.pipeline.online import PolicyReport, RunTaskResult
 from avgcli.pipeline.phrasing_runs import Phrasings
-from avgcli.pipeline.systems import make_listener
+from avgcli.pipeline.systems import ListenSettings, make_listener, with_relations
 from avgcli.seeding import stable_seed
 from avgcli.task.episode import EpisodeResult, make_safe, run_episode
 from avgcli.task.listen import ListenPolicy
@@ -66,7 +66,7 @@ class RunTaskConfig:
     driver_options: dict[str, Any] = field(default_factory=dict)
     audio_model: Path | None = None
     grounding_model: Path | None = None
-    threshold: float | None = None
+    listen: ListenSettings | None = None  # active listening: --confidence, --max-actions
     trace_dir: Path | None = None
     observer: TraceObserver | None = None  # sees every trace line (e.g. avgcli.view's recorder)
     paper_model: Path | None = None  # --compare: the paper system's audio model
@@ -111,8 +111,9 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     phrasing = Phrasings.load(cfg, m)
     g_dir = model_dir(ds, "grounding", cfg.grounding_model, "--grounding-model")
     # `policies` names the runs: the listening policy, or the systems.
-    policies, listeners, reports, described = _runs(cfg, ds)
-    grounder = Grounder.load(g_dir, m)
+    policies, listeners, reports, described, relations = _runs(cfg, ds)
+    net = Grounder.load(g_dir, m)
+    grounders = {p: with_relations(net, relations[p]) for p in policies}  # one network
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
     driver = driver_for(m.driver, cfg.driver, cfg.driver_options)
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -171,7 +172,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                         trace.step("refused", message=refused)
                     else:
                         ep = run_episode(
-                            driver, grounder, listeners[policy], actions, text, rng, trace
+                            driver, grounders[policy], listeners[policy], actions, text, rng, trace
                         )
                         _drain(driver, trace)
                     if ep.refused is not None and cfg.instruction is not None:
@@ -261,11 +262,14 @@ def _episode_line(policy: str, k: int, text: str, ep: EpisodeResult) -> str:
 
 def _runs(
     cfg: RunTaskConfig, ds: Dataset
-) -> tuple[list[str], dict[str, ListenPolicy], dict[str, PolicyReport], list[str]]:
+) -> tuple[
+    list[str], dict[str, ListenPolicy], dict[str, PolicyReport], list[str], dict[str, bool]
+]:
     """The runs of one episode: ``--compare``: the systems paper, no-audio and ours
     (:mod:`avgcli.pipeline.systems`); ``--policy P``: that listening policy with the active
     (or ``--audio-model``) model; else one system, ours by default. Also one line per system
-    saying which model it listens with."""
+    saying which model it listens with, and per run whether its grounding checks relations by
+    geometry (ours and a bare ``--policy``: yes; the paper's system and the baseline: no)."""
     from avgcli.pipeline.systems import build_listener, pick_system, pick_systems
 
     if cfg.policy is not None:
@@ -274,16 +278,19 @@ def _runs(
             if cfg.policy != "no-audio"
             else None
         )
-        listener = make_listener(cfg.policy, ds, a_dir, cfg.threshold)
-        return [cfg.policy], {cfg.policy: listener}, {cfg.policy: PolicyReport(cfg.policy)}, []
+        listener = make_listener(cfg.policy, ds, a_dir, cfg.listen)
+        one = cfg.policy
+        return [one], {one: listener}, {one: PolicyReport(one)}, [], {one: True}
     if cfg.compare:
         systems = pick_systems(ds, cfg.paper_model, cfg.audio_model, "--audio-model", True)
     else:
         systems = [pick_system(ds, cfg.system or "ours", cfg.audio_model, "--audio-model")]
     names = [s.name for s in systems]
-    listeners = {s.name: build_listener(s, ds, cfg.threshold) for s in systems}
+    listeners = {s.name: build_listener(s, ds, cfg.listen) for s in systems}
     reports = {s.name: PolicyReport(s.policy, system=s.name, model=s.model) for s in systems}
-    return names, listeners, reports, [s.describe() for s in systems]
+    return names, listeners, reports, [s.describe() for s in systems], {
+        s.name: s.relations for s in systems
+    }
 
 
 def _fit_scene(

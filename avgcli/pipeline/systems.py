@@ -6,7 +6,9 @@ A *system* is an audio model plus the policy that listens with it:
   majority vote (whatever the manifest's ``audio.decision`` says);
 * ``no-audio`` — the paper's baseline: no sound, a uniform random choice (online only);
 * ``ours`` — the best recipe's model, active listening (expected-information-gain action
-  choice with an early stop; its belief update is posterior fusion).
+  choice with an early stop; its belief update is posterior fusion), and a relational
+  reference checked by geometry on the detected boxes (:mod:`avgcli.grounding.relations`);
+  the paper's system and the baseline take the network's own choice.
 
 Which model each system uses: the flag (``--paper-model``; ``--model`` in eval-offline,
 ``--audio-model`` in run-task) where given, else the data set's newest model trained with that
@@ -33,6 +35,17 @@ SYSTEMS: dict[str, tuple[str | None, str, str | None]] = {
 }
 
 
+#: Whether a system's grounding checks a relational reference by geometry on the boxes.
+RELATIONS: dict[str, bool] = {"paper": False, "no-audio": False, "ours": True}
+
+
+def with_relations(grounder: Any, relations: bool) -> Any:
+    """``grounder`` with its relation check on or off (:meth:`Grounder.variant`); a grounder
+    without one (a layout oracle in tests and benchmarks) is used as it is."""
+    variant = getattr(grounder, "variant", None)
+    return grounder if variant is None else variant(relations)
+
+
 @dataclass(frozen=True)
 class System:
     name: str  # paper, no-audio, ours
@@ -41,6 +54,15 @@ class System:
     model: str | None  # model key or folder name (None: no audio)
     model_dir: Path | None
     chosen_by: str  # how the model was found: the flag, or "newest 'paper' model"
+
+    @property
+    def relations(self) -> bool:
+        """Whether its grounding checks relations by geometry (:data:`RELATIONS`)."""
+        return RELATIONS.get(self.name, True)
+
+    @property
+    def grounding(self) -> str:
+        return "network + relation check" if self.relations else "network (the paper's)"
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -51,16 +73,17 @@ class System:
             "model_dir": None if self.model_dir is None else str(self.model_dir),
             "recipe": None if self.model_dir is None else recipe_of(self.model_dir),
             "chosen_by": self.chosen_by,
+            "grounding": self.grounding,
         }
 
     def describe(self) -> str:
         """One line: ``paper: model audio-paper (recipe paper; newest 'paper' model), ...``."""
         if self.model_dir is None:
-            return f"{self.name}: no audio ({self.policy})"
+            return f"{self.name}: no audio ({self.policy}); grounding: {self.grounding}"
         recipe = recipe_of(self.model_dir) or "?"
         return (
             f"{self.name}: model {self.model} (recipe {recipe}; {self.chosen_by}), "
-            f"{self.policy} listening, {self.method}"
+            f"{self.policy} listening, {self.method}; grounding: {self.grounding}"
         )
 
 
@@ -99,9 +122,54 @@ def pick_systems(
     return [_system(ds, n, *refs.get(n, (None, ""))) for n in names]
 
 
-def build_listener(system: System, ds: Dataset, threshold: float | None = None) -> ListenPolicy:
+@dataclass(frozen=True)
+class ListenSettings:
+    """How active listening stops: ``confidence`` (P(target) or P(not target)), the budget of
+    ``max_actions`` per bottle, ``calibrate`` (temperature-scaled posteriors), and whether the
+    task logic uses the ``scene_rules``; ``None`` takes the manifest's ``audio.active_*``."""
+
+    confidence: float | None = None
+    max_actions: int | None = None
+    calibrate: bool | None = None
+    scene_rules: bool | None = None
+
+    def check(self) -> None:
+        """Refuse settings no policy can use (a one-line :class:`UsageError`)."""
+        if self.confidence is not None and not 0.5 < self.confidence < 1.0:
+            raise UsageError(f"--confidence {self.confidence} is not in (0.5, 1); try 0.99")
+        if self.max_actions is not None and not 1 <= self.max_actions <= 32:
+            raise UsageError(f"--max-actions {self.max_actions} is not in 1..32; try 8")
+
+
+def active_listener(
+    clf: Any, ds: Dataset, model_dir: Path, settings: ListenSettings | None = None
+) -> ActiveListen:
+    """Active listening with ``clf`` (loaded from ``model_dir``), its confusion matrices and
+    calibration temperature from the data set's validation split (cached in the folder)."""
+    from avgcli.task.confusions import load_validation
+
+    m, st = ds.manifest, settings or ListenSettings()
+    st.check()
+    view = load_validation(model_dir, ds)
+    calibrate = m.audio.active_calibrate if st.calibrate is None else st.calibrate
+    return ActiveListen(
+        clf,
+        m.action_names,
+        m.audio.sample_rate,
+        view.confusions,
+        threshold=m.audio.active_threshold if st.confidence is None else st.confidence,
+        temperature=view.temperature() if calibrate else 1.0,
+        max_actions=m.audio.active_max_actions if st.max_actions is None else st.max_actions,
+        scene_rules=m.audio.active_scene_rules if st.scene_rules is None else st.scene_rules,
+    )
+
+
+def build_listener(
+    system: System, ds: Dataset, settings: ListenSettings | None = None
+) -> ListenPolicy:
     """The listening policy of ``system`` with its model loaded; ``ds`` gives the sample rate,
-    the actions and (active listening) the validation split for the confusion matrices."""
+    the actions and (active listening) the validation split for the confusion matrices and
+    the calibration; ``settings`` are ignored by the paper's and the no-audio policy."""
     if system.policy == "no-audio" or system.model_dir is None:
         return NoAudio()
     from avgcli.audio.classifier import AudioClassifier
@@ -110,18 +178,14 @@ def build_listener(system: System, ds: Dataset, threshold: float | None = None) 
     clf = AudioClassifier.load(system.model_dir)
     if system.policy == "audio-visual":
         return FullListen(clf, m.action_names, m.audio.sample_rate, system.method or "vote")
-    from avgcli.task.confusions import load_confusions
-
-    conf = load_confusions(system.model_dir, ds)
-    thr = threshold if threshold is not None else m.audio.active_threshold
-    return ActiveListen(clf, m.action_names, m.audio.sample_rate, conf, threshold=thr)
+    return active_listener(clf, ds, system.model_dir, settings)
 
 
 def make_listener(
     policy: str,
     ds: Dataset,
     audio_dir: Path | None,
-    threshold: float | None,
+    settings: ListenSettings | None = None,
 ) -> ListenPolicy:
     """Build a listening policy with the data set's audio model."""
     m = ds.manifest
@@ -131,14 +195,9 @@ def make_listener(
 
     assert audio_dir is not None
     clf = AudioClassifier.load(audio_dir)
-    actions = m.action_names
     if policy == "audio-visual":
-        return FullListen(clf, actions, m.audio.sample_rate, m.audio.decision)
-    from avgcli.task.confusions import load_confusions
-
-    conf = load_confusions(audio_dir, ds)
-    thr = threshold if threshold is not None else m.audio.active_threshold
-    return ActiveListen(clf, actions, m.audio.sample_rate, conf, threshold=thr)
+        return FullListen(clf, m.action_names, m.audio.sample_rate, m.audio.decision)
+    return active_listener(clf, ds, audio_dir, settings)
 
 
 def pick_system(ds: Dataset, name: str, ref: str | Path | None, flag: str) -> System:

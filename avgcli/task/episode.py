@@ -11,6 +11,13 @@ logic per instruction type (paper, Sec. V-C):
 * exploratory: the referred bottle is picked, heard and put back; the answer is whether it
   holds the contents.
 
+Scene rules (a policy that keeps a belief, i.e. active listening): what the instruction
+implies about the table is used as evidence. An existence instruction presupposes exactly one
+holder among the candidates, and a classification instruction at least one; a bottle put back
+is still on the table where it was. So when every candidate was heard and put back, the one
+whose clips spoke most for the contents (the largest likelihood ratio) is picked again and
+placed, without listening again (``fallback``); the paper's policy ends with ``none_found``.
+
 The no-audio baseline hears nothing and chooses uniformly at random: one candidate for
 existence, a uniformly drawn non-empty subset of the candidates for classification, a coin
 flip for the exploratory answer.
@@ -37,7 +44,14 @@ import numpy as np
 
 from avgcli.drivers.base import PLACED_ON_TABLE, ActionSpec, Driver, GraspError, PlaceError, Target
 from avgcli.layout import Layout
-from avgcli.task.listen import Heard, ListenPolicy, NoAudio, existence_prior
+from avgcli.task.listen import (
+    QUESTION_PRIOR,
+    Heard,
+    ListenPolicy,
+    NoAudio,
+    classification_prior,
+    existence_prior,
+)
 from avgcli.task.trace import Trace
 
 SOUND_ACTIONS = ("yaw", "roll", "pitch", "shake")
@@ -97,6 +111,7 @@ class EpisodeResult:
     missed: list[int] = field(default_factory=list)  # candidates with nothing to grasp
     misses: list[dict[str, Any]] = field(default_factory=list)  # {"kind", "candidate", "message"}
     none_found: bool = False  # every bottle found was heard and none holds the contents
+    fallback: int | None = None  # every one rejected: this candidate was picked again, placed
 
     def miss(self, kind: str, candidate: int | None = None, message: str = "") -> None:
         """Count a grounding miss of ``kind`` (one of :data:`MISS_KINDS`)."""
@@ -262,6 +277,28 @@ def _execute(
         driver.put_back()
         log("put_back", candidate=ex.candidate)
 
+    def fall_back() -> bool:
+        """The scene rule for a table where every bottle heard was put back: the most likely
+        holder is picked again and placed. False when no belief was kept (the paper's
+        policy) or nothing was heard."""
+        if not rules:
+            return False
+        scored = [(e.heard.likelihood_ratio(), e) for e in result.examined]
+        kept = [(lr, e) for lr, e in scored if lr is not None]
+        if not kept:
+            return False
+        lr, ex = max(kept, key=lambda x: x[0])
+        try:
+            driver.pick(_target(cands[ex.candidate]))
+        except GraspError as e:  # it is no longer where it was heard: count it, stop
+            result.miss("empty_grasp", ex.candidate, str(e))
+            log("missed", candidate=ex.candidate, message=str(e))
+            return True
+        result.fallback = ex.candidate
+        log("fallback", candidate=ex.candidate, likelihood_ratio=round(float(lr), 6))
+        place(ex)
+        return True
+
     if not cands:
         result.miss("no_candidates")
         log("no_candidates")
@@ -271,6 +308,7 @@ def _execute(
         log("no_destination")  # nothing to place into: fail without touching the table
         return
     no_audio = isinstance(listener, NoAudio)
+    rules = bool(getattr(listener, "scene_rules", False))  # only a policy that keeps a belief
     if parsed.type == "existence":
         order = [int(rng.integers(len(cands)))] if no_audio else list(range(len(cands)))
         ratios: list[float] = []  # what the bottles put back said (the active policy's prior)
@@ -291,7 +329,8 @@ def _execute(
             ratios.append(1.0 if lr is None else lr)  # no belief kept: nothing learnt
             put_back(ex)
         else:  # every candidate was heard (or had nothing to grasp) and none was the target
-            result.none_found = not no_audio and bool(result.examined)
+            if not fall_back():
+                result.none_found = not no_audio and bool(result.examined)
     elif parsed.type == "classification":
         if no_audio:
             chosen = _random_nonempty_subset(len(cands), rng)
@@ -303,27 +342,45 @@ def _execute(
                 if not place(picked):
                     break
         else:
-            for i in range(len(cands)):
+            ratios = []
+            for k, i in enumerate(range(len(cands))):
                 picked = pick(i)
                 if picked is None:
                     continue
                 ex = picked
                 result.examined.append(ex)
-                if listen(ex).is_target:
+                prior = (
+                    classification_prior(ratios, len(cands) - k, n_classes(listener))
+                    if rules
+                    else None
+                )
+                heard = listen(ex, prior)
+                lr = heard.likelihood_ratio()
+                ratios.append(1.0 if lr is None else lr)
+                if heard.is_target:
                     if not place(ex):
                         break
                 else:
                     put_back(ex)
             placing = {"not_a_bowl", "place_refused"} & {m["kind"] for m in result.misses}
-            result.none_found = bool(result.examined) and not result.placed and not placing
+            if not result.placed and not placing and not fall_back():
+                result.none_found = bool(result.examined)
     else:  # exploratory: the referred bottle only
         picked = pick(0)
         if picked is not None:  # a miss leaves the question unanswered (a failed task)
             result.examined.append(picked)
-            result.answer = bool(rng.integers(2)) if no_audio else bool(listen(picked).is_target)
+            prior = QUESTION_PRIOR if rules else None
+            result.answer = (
+                bool(rng.integers(2)) if no_audio else bool(listen(picked, prior).is_target)
+            )
             log("answer", answer=result.answer)
             put_back(picked)
     driver.home()
+
+
+def n_classes(listener: ListenPolicy) -> int:
+    """How many contents the listener's model knows."""
+    return len(listener.classifier.classes) if hasattr(listener, "classifier") else 1
 
 
 def _random_nonempty_subset(n: int, rng: np.random.Generator) -> list[int]:

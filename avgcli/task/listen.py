@@ -7,7 +7,10 @@ contents?* — and say which sound-making actions they spent:
   decide the contents by the manifest's rule (majority vote, or posterior fusion).
 * ``active`` (beyond the paper): keep a belief over the contents; before each action, pick the
   one with the largest expected information gain about "target or not", given the classifier's
-  per-action confusion matrix; stop as soon as P(target) or P(not target) passes the threshold.
+  per-action confusion matrix; stop as soon as P(target) or P(not target) reaches the
+  confidence, or the budget of ``max_actions`` is spent (an action may be performed again
+  when the budget exceeds the four: a second shake hears new grains). The model's posteriors
+  are calibrated by a temperature fitted on the validation split before they enter the belief.
 * ``no-audio`` (the paper's baseline): no sound at all; the task logic picks at random.
 
 Equations of the active policy, for a belief ``b`` over contents ``c`` and an action ``a``
@@ -17,11 +20,17 @@ whose classifier output ``j`` follows the confusion matrix ``C_a[c, j] = P(j | c
     b'_j(c)    ∝ b(c) C_a[c, j]
     EIG(a)     = H2(b(T)) - sum_j P(j) H2(b'_j(T))        (T = the target contents)
 
-where ``H2`` is the binary entropy of "target or not".
+where ``H2`` is the binary entropy of "target or not". After a clip ``x`` of action ``a``:
+
+    b(c)      <- b(c) p_T(c | x),   p_T(c | x) ∝ p(c | x)^(1/T)      (then normalised)
+
+Budget: at most ``N = max_actions`` clips per bottle, no action more than ``ceil(N / 4)``
+times (so a larger budget spreads over the actions before it repeats one).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -81,6 +90,32 @@ def existence_prior(ratios: list[float], unexamined: int) -> float:
     return 1.0 / (float(sum(ratios)) + max(1, unexamined))
 
 
+def classification_prior(ratios: list[float], unexamined: int, n_classes: int) -> float:
+    """P(the next bottle holds the target) for "put every bottle with the hawthorn in the
+    left bowl", which presupposes at least one holder among the candidates.
+
+    A priori each bottle holds any of the ``n_classes`` contents equally likely, independently
+    (``q = 1 / n_classes``). The bottles heard so far have likelihood ratios ``ratios``, so
+    their own probabilities are ``q_i = q LR_i / (q LR_i + 1 - q)``; ``unexamined`` bottles
+    (this one included) are still at ``q``. Given at least one holder:
+
+        P(next is target) = q / (1 - prod_i (1 - q_i) (1 - q)^unexamined)
+
+    (five bottles: 0.24 for the first, not 1/12; after four confident rejections the last one
+    is nearly certain).
+    """
+    q = 1.0 / n_classes
+    none = (1 - q) ** max(1, unexamined)
+    for lr in ratios:
+        none *= 1 - q * lr / (q * lr + 1 - q)
+    return float(min(q / max(1 - none, 1e-12), 1 - 1e-6))
+
+
+#: An exploratory question ("is there hawthorn in the bottle on the banana?") starts at
+#: P(yes) = 1/2: nothing but the question speaks for either answer.
+QUESTION_PRIOR = 0.5
+
+
 def binary_entropy(p: float | np.ndarray) -> np.ndarray:
     p = np.clip(np.asarray(p, dtype=np.float64), 1e-12, 1 - 1e-12)
     return -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
@@ -124,7 +159,8 @@ class FullListen:
 
 
 class ActiveListen:
-    """Expected-information-gain action selection with an early stop (see module docstring)."""
+    """Expected-information-gain action selection with a confidence stop and a budget (see the
+    module docstring)."""
 
     name = "active"
 
@@ -137,10 +173,17 @@ class ActiveListen:
         threshold: float = 0.95,
         prior: np.ndarray | None = None,
         update: str = "posterior",
+        temperature: float = 1.0,
+        max_actions: int | None = None,
+        scene_rules: bool = True,
     ) -> None:
         missing = [a for a in actions if a not in confusions]
         if missing:
             raise ValueError(f"no confusion matrix for action(s) {missing}")
+        if not 0.5 < threshold < 1.0:
+            raise ValueError(f"confidence {threshold} is not in (0.5, 1)")
+        if temperature <= 0:
+            raise ValueError(f"temperature {temperature} is not positive")
         self.classifier, self.actions, self.sr = classifier, actions, sample_rate
         n = len(classifier.classes)
         self.confusions = {a: _smooth(np.asarray(confusions[a], float)) for a in actions}
@@ -149,6 +192,14 @@ class ActiveListen:
             raise ValueError(f"update={update!r}; use posterior or confusion")
         self.update = update
         self.prior = np.full(n, 1.0 / n) if prior is None else np.asarray(prior, float)
+        self.temperature = float(temperature)
+        self.max_actions = len(actions) if max_actions is None else int(max_actions)
+        if self.max_actions < 1:
+            raise ValueError(f"max_actions {max_actions} is below 1")
+        #: how often one action may be performed on one bottle
+        self.per_action = math.ceil(self.max_actions / len(actions))
+        #: the task logic may use what the instruction implies about the table (episode.py)
+        self.scene_rules = scene_rules
 
     def expected_gain(self, belief: np.ndarray, action: str, t: int) -> float:
         c = self.confusions[action]
@@ -157,10 +208,18 @@ class ActiveListen:
         p_t_given_j = post[t] / np.clip(post.sum(axis=0), 1e-12, None)
         return float(binary_entropy(belief[t]) - (p_j * binary_entropy(p_t_given_j)).sum())
 
+    def calibrated(self, post: np.ndarray) -> np.ndarray:
+        """The model's posterior ``(n_classes,)`` at the calibration temperature."""
+        if self.temperature == 1.0:
+            return post
+        z = np.log(np.clip(post, 1e-12, None)) / self.temperature
+        e = np.exp(z - z.max())
+        return e / e.sum()
+
     def listen(self, perform: PerformFn, target: str, prior_target: float | None = None) -> Heard:
-        """Listen until sure; ``prior_target`` (optional) is P(target) before the first clip,
-        e.g. :func:`existence_prior`; the other contents share the rest in the ratio of
-        :attr:`prior`."""
+        """Listen until sure or out of budget; ``prior_target`` (optional) is P(target) before
+        the first clip, e.g. :func:`existence_prior`; the other contents share the rest in the
+        ratio of :attr:`prior`."""
         t = self.classifier.classes.index(target)
         belief = self.prior.copy()
         if prior_target is not None:
@@ -168,22 +227,22 @@ class ActiveListen:
             belief = belief * (1 - prior_target) / max(rest.sum(), 1e-12)
             belief[t] = prior_target
         p0 = float(belief[t])
-        left = list(self.actions)
         done: list[str] = []
         posts: list[list[float]] = []
         beliefs: list[list[float]] = []
         eigs: list[dict[str, float]] = []
-        while left:
+        while len(done) < self.max_actions:
+            left = [a for a in self.actions if done.count(a) < self.per_action]
             gains = [self.expected_gain(belief, a, t) for a in left]
             eigs.append({a: round(g, 5) for a, g in zip(left, gains, strict=True)})
-            action = left.pop(int(np.argmax(gains)))
+            action = left[int(np.argmax(gains))]
             post = self.classifier.predict_proba([perform(action)], self.sr)[0]
             done.append(action)
             posts.append(post.round(4).tolist())
             if self.update == "posterior":
                 # The model's posterior over a uniform training prior is a likelihood ratio;
-                # over four clips this is exactly posterior fusion.
-                belief = belief * np.clip(post, 1e-6, None)
+                # over four clips at T = 1 this is exactly posterior fusion.
+                belief = belief * np.clip(self.calibrated(post), 1e-6, None)
             else:
                 belief = belief * self.confusions[action][:, int(np.argmax(post))]
             belief /= belief.sum()
