@@ -68,6 +68,7 @@ def evaluate_split(
     scored: dict[tuple[str, str], tuple[SceneScores, int]] | None = None,
     observer: Any = None,
     rewrite: Callable[[dict[str, Any]], str | None] | None = None,
+    relations: bool = True,
 ) -> dict[str, Any]:
     """TRA per scene type, per instruction type and on held-out phrasings, and mAP@0.5.
 
@@ -77,6 +78,8 @@ def evaluate_split(
     sees every instruction as it is scored (``eval-offline --rrd``).
     ``rewrite``: re-words the instructions (``--phrasings``, :func:`load_instructions`); a
     sentence the parse refuses counts as a miss (the robot would not start on it).
+    ``relations``: a relational reference is checked by geometry on the detected boxes
+    (:mod:`avgcli.grounding.relations`), as :class:`~avgcli.grounding.infer.Grounder` does.
 
     Returns ``{"tra": {"1": x, ...}, "tra_by_type": {...}, "tra_heldout_phrasings": x,
     "tra_all": x, "map": x, "map50": x, "n": {...}, "examples": [...]}`` (fractions in [0, 1]), and
@@ -114,6 +117,10 @@ def evaluate_split(
                     p.relation is not None,
                     threshold=net.cfg.target_threshold,
                     min_detection=net.cfg.min_detection,
+                    relation=(p.relation, p.landmark)
+                    if relations and p.relation and p.landmark
+                    else None,
+                    width=float(net.cfg.image_size),
                 )
                 picked[i] = (cands, dest)
                 ok[i] = instruction_correct(

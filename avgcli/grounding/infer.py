@@ -142,13 +142,17 @@ def select(
     single: bool = False,
     threshold: float = 0.5,
     min_detection: float = MIN_DETECTION,
+    relation: tuple[str, str] | None = None,
+    width: float = 256.0,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
     probability) take part: the head's lower-scoring ones are kept for mAP, but on the
     validation scenes they are mostly clutter taken for a bottle. ``single``: the sentence
     refers to one bottle by a relation ("the bottle on the banana"), so only the best one is
-    returned."""
+    returned. ``relation`` ``(word, landmark class)``: that one is the best-scored bottle
+    whose box fits the relation to the landmark's most confident box
+    (:mod:`avgcli.grounding.relations`), where one fits; ``width``: the image's, pixels."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
     sure = scores.det_scores >= min_detection
     is_bottle = ((scores.classes == bottle) & sure).nonzero().flatten().tolist()
@@ -156,6 +160,18 @@ def select(
     cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
     if single:
         cands = cands[:1]
+    if relation is not None and relation[1] in classes:
+        from avgcli.grounding.relations import pick_related
+
+        lm = (scores.classes == classes.index(relation[1])).nonzero().flatten().tolist()
+        lm_box = None
+        if lm:
+            best = max(lm, key=lambda i: float(scores.det_scores[i]))
+            lm_box = tuple(float(v) for v in scores.boxes[best])
+        boxes = {i: tuple(float(v) for v in scores.boxes[i]) for i in ranked}
+        hit = pick_related(ranked, boxes, lm_box, relation[0], width)  # type: ignore[arg-type]
+        if hit is not None:
+            cands = [hit]
     dest = None
     if wants_destination:
         bowls = ((scores.classes == bowl) & sure).nonzero().flatten().tolist()
@@ -217,10 +233,18 @@ def absent_message(
 class Grounder:
     """A trained grounding model bound to a manifest (its words and camera)."""
 
-    def __init__(self, net: GroundingNet, vocab: Vocab, manifest: Manifest) -> None:
+    def __init__(
+        self, net: GroundingNet, vocab: Vocab, manifest: Manifest, relations: bool = True
+    ) -> None:
         self.net = net.eval()
         self.vocab = vocab
         self.manifest = manifest
+        #: check a relational reference by geometry on the detected boxes (relations.py)
+        self.relations = relations
+
+    def variant(self, relations: bool) -> Grounder:
+        """The same network with the relation check on or off (no copy of the weights)."""
+        return Grounder(self.net, self.vocab, self.manifest, relations)
 
     @classmethod
     def load(cls, model_dir: Path, manifest: Manifest) -> Grounder:
@@ -312,6 +336,10 @@ class Grounder:
             single=parsed.relation is not None,
             threshold=self.net.cfg.target_threshold,
             min_detection=self.net.cfg.min_detection,
+            relation=(parsed.relation, parsed.landmark)
+            if self.relations and parsed.relation and parsed.landmark
+            else None,
+            width=float(self.net.cfg.image_size),
         )
         att = scores.attention[j] if scores.attention is not None else None
         classes = self.net.cfg.classes
