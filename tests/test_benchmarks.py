@@ -24,6 +24,7 @@ BENCH = REPO / "benchmarks"
 #: with a one-epoch grounding model, {tmp}: a folder).
 SCRIPTS: dict[str, list[str]] = {
     "audio.py": ["--tiny"],
+    "audio_misses.py": ["-d", "{sds}"],
     "calibrate_twin.py": ["--trials", "1", "--poses", "8", "--methods", "park"],
     "coco_ap_agreement.py": ["-d", "{gds}"],
     "cost_growth.py": ["--work", "{tmp}/growth", "--scales", "1", "--tiny", "--json"],
