@@ -66,14 +66,14 @@ class AudioSettings(StrictModel):
         "of log-probabilities (posterior fusion).",
     )
     active_threshold: float = Field(
-        0.97,
+        0.995,
         gt=0.5,
         lt=1.0,
         description="Active listening stops once P(target) or P(not target) reaches this "
         "(run-task and eval-offline: --confidence).",
     )
     active_max_actions: int = Field(
-        4,
+        8,
         ge=1,
         le=32,
         description="Active listening performs at most this many sound-making actions per "
