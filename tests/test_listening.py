@@ -266,3 +266,28 @@ def test_run_task_refuses_listening_settings_in_one_line(
     r = CliRunner().invoke(app, ["run-task", "-d", str(root), "--scene", "1", "-k", "1", *args])
     assert r.exit_code != 0 and needle in r.output, r.output
     assert "Traceback" not in r.output
+
+
+def test_eval_offline_compare_reports_listening_and_calibration(sim_system: Path,
+                                                                tmp_path: Path) -> None:
+    from .conftest import copy_system
+
+    root = copy_system(sim_system, tmp_path)
+    rep = tmp_path / "rep"
+    out = avg("eval-offline", "-d", str(root), "--audio-only", "--compare", "--report", str(rep),
+              "--confidence", "0.99", "--max-actions", "6")  # fmt: skip
+    lis = out["listening"]
+    assert lis["temperature"] > 0 and lis["bottles"] > 0
+    assert {"val", "test"} <= set(lis["reliability"])
+    for part in lis["reliability"].values():
+        assert 0 <= part["raw"]["ece"] <= 1 and 0 <= part["calibrated"]["ece"] <= 1
+    labels = [r["policy"] for r in lis["curve"]]
+    assert labels[0] == "paper's system" and any(lab.startswith("sweep") for lab in labels)
+    paper = lis["curve"][0]
+    assert paper["actions_per_bottle"] == 4.0  # the paper's policy: all four, every bottle
+    ours = next(r for r in lis["curve"] if r["policy"].startswith("ours ("))
+    assert ours["confidence"] == 0.99 and ours["max_actions"] == 6
+    assert all(0 <= r["accuracy"] <= 1 and r["actions_per_bottle"] <= 6 for r in lis["curve"])
+    for png in ("listening_curve.png", "reliability.png"):
+        assert (rep / png).stat().st_size > 0
+    assert "Listening" in (rep / "report.md").read_text()

@@ -221,6 +221,10 @@ def listening_markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _label(split: str) -> str:
+    return "the bench set's clips" if split == "all" else f"{split} split"
+
+
 def listening_figures(rep: Report, res: dict[str, Any], prefix: str = "") -> str:
     """The accuracy-vs-actions plot and the reliability diagrams; Markdown image links."""
     fig, ax = figure(6.5, 4.2)
@@ -240,7 +244,7 @@ def listening_figures(rep: Report, res: dict[str, Any], prefix: str = "") -> str
                             fmt=m, color=c, ms=9, capsize=3, label=r["policy"])  # fmt: skip
     ax.set_xlabel("sound-making actions per bottle")
     ax.set_ylabel("decisions right (%)")
-    ax.set_title(f"Per-bottle decisions, {res['bottles']} bottles ({res['split']})")
+    ax.set_title(f"Per-bottle decisions, {res['bottles']} bottles ({_label(res['split'])})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     link1 = rep.add_figure(f"{prefix}listening_curve", fig, "decisions vs actions")
@@ -254,7 +258,7 @@ def listening_figures(rep: Report, res: dict[str, Any], prefix: str = "") -> str
             xs = [x for x, n in zip(r["confidence"], r["count"], strict=True) if n]
             ys = [y for y, n in zip(r["accuracy"], r["count"], strict=True) if n]
             ax.plot(xs, ys, "o-", color=c, label=f"{kind} (ECE {100 * r['ece']:.1f} %)")
-        ax.set_title(f"reliability, {name} split")
+        ax.set_title(f"reliability, {_label(name)}")
         ax.set_xlabel("confidence (largest posterior)")
         ax.set_ylabel("accuracy")
         ax.legend(fontsize=7)
