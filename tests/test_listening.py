@@ -151,6 +151,35 @@ def test_every_bottle_rejected_the_most_likely_goes_to_the_bowl() -> None:
     assert ep2.fallback is None and ep2.none_found and ep2.placed == []
 
 
+def test_classification_with_every_bottle_rejected_places_the_most_likely() -> None:
+    """"Find all the pills": a model that hears the one pill bottle as half tablet rejects
+    every bottle; at least one holds pills, so the most likely one goes to the bowl."""
+    text = f"Find all the {M.content('pill').plural} and put them in the green bowl."
+
+    class HalfPill(FakeClassifier):
+        def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+            out = super().predict_proba(clips, sample_rate)
+            p = CLASSES.index("pill")
+            for i, c in enumerate(clips):
+                if round(float(c.mean()) * 100) - 1 == p:
+                    out[i] = 0.01
+                    out[i, CLASSES.index("tablet")] = 0.6
+                    out[i, p] = 0.2
+                    out[i] /= out[i].sum()
+            return out
+
+    conf = {a: np.eye(N) * 5 + 1 for a in ACTIONS}
+    act = ActiveListen(HalfPill(), list(ACTIONS), 16000, conf, threshold=0.97)
+    ep, cell = _episode(["oyster", "pill", "hawthorn"], text, act)
+    assert ep.type == "classification"
+    assert cell.world.get("bottle_1").in_bowl == "bowl_0"
+    assert ep.fallback == 1 and ep.placed == ["bottle_1"] and not ep.none_found
+    off = ActiveListen(HalfPill(), list(ACTIONS), 16000, conf, threshold=0.97,
+                       scene_rules=False)  # fmt: skip
+    ep2, _ = _episode(["oyster", "pill", "hawthorn"], text, off)
+    assert ep2.fallback is None and ep2.none_found and ep2.placed == []
+
+
 def test_classification_uses_the_at_least_one_prior() -> None:
     text = f"Find all the {M.content('pill').display} and put them in the green bowl."
     act = _active(threshold=0.97, max_actions=8)

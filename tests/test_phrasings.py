@@ -458,7 +458,7 @@ def test_table3_on_reworded_instructions(toy: Path, monkeypatch: pytest.MonkeyPa
     """Table III's rows come from the re-worded sentences (no audio model: the no-audio
     listener stands in), and a sentence the parse refuses is a miss, not a crash."""
     from avgcli.grounding.phrasings import Rephraser
-    from avgcli.pipeline import eval_system, run_task
+    from avgcli.pipeline import eval_system, systems
     from avgcli.pipeline.models import model_dir
     from avgcli.task.listen import NoAudio
 
@@ -468,7 +468,7 @@ def test_table3_on_reworded_instructions(toy: Path, monkeypatch: pytest.MonkeyPa
         "model_dir",
         lambda ds, kind, ref=None, flag="": real(ds, "grounding") if kind == "grounding" else toy,
     )
-    monkeypatch.setattr(run_task, "make_listener", lambda *a, **k: NoAudio())
+    monkeypatch.setattr(systems, "make_listener", lambda *a, **k: NoAudio())
     ds = Dataset.open(toy)
     good = Rephraser.load(HELDOUT, ds.manifest)
     rows = eval_system.run_table3(eval_system.Table3Config(dataset=toy, rewrite=good))
