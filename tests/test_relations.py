@@ -73,4 +73,39 @@ def test_the_paper_system_grounds_without_the_relation_check() -> None:
     paper = System("paper", "audio-visual", "vote", "m", Path("m"), "test")
     ours = System("ours", "active", "fusion", "m", Path("m"), "test")
     assert not paper.relations and ours.relations and not RELATIONS["no-audio"]
-    assert "relation check" in ours.describe() and "the paper's" in paper.describe()
+    assert "relation and bowl checks" in ours.describe() and "the paper's" in paper.describe()
+
+
+def test_pick_destination_by_colour_and_by_position() -> None:
+    import numpy as np
+
+    from avgcli.grounding.relations import pick_destination
+
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    rgb[:, :32] = (38, 160, 62)  # a green bowl on the left half
+    rgb[:, 32:] = (205, 32, 32)  # a red one on the right
+    boxes = {0: (2.0, 2.0, 30.0, 30.0), 1: (34.0, 2.0, 62.0, 30.0)}
+    colours = ["green", "red", "blue"]
+    # the network prefers bowl 1 (ranked first); the word "green" picks bowl 0
+    assert pick_destination([1, 0], boxes, "green", "colour", rgb, colours) == 0
+    assert pick_destination([1, 0], boxes, "red", "colour", rgb, colours) == 1
+    assert pick_destination([1, 0], boxes, "blue", "colour", rgb, colours) is None  # none fits
+    assert pick_destination([1, 0], boxes, "green", "colour", None, colours) is None  # no image
+    assert pick_destination([1, 0], boxes, "left", "position", rgb, colours) == 0
+    assert pick_destination([0, 1], boxes, "right", "position", rgb, colours) == 1
+    assert pick_destination([0, 1], boxes, "middle", "position", rgb, colours) is None
+    three = {**boxes, 2: (20.0, 40.0, 40.0, 60.0)}
+    assert pick_destination([0, 1, 2], three, "middle", "position", rgb, colours) == 2
+    assert pick_destination([0], boxes, "left", "position", rgb, colours) is None  # one bowl
+
+
+def test_select_with_a_bowl_word_overrules_the_destination_score() -> None:
+    classes = ["bottle", "bowl"]
+    boxes = torch.tensor([_bottle(128, 60), (20.0, 150, 60, 190), (180.0, 150, 220, 190)])
+    scores = SceneScores(boxes=boxes, det_scores=torch.tensor([0.9, 0.9, 0.9]),
+                         classes=torch.tensor([0, 1, 1]), probs=[])  # fmt: skip
+    probs = torch.tensor([[0.9, 0.0], [0.0, 0.3], [0.0, 0.8]])  # the network: the right bowl
+    _, plain = select(scores, probs, classes, True)
+    assert plain == 2
+    _, checked = select(scores, probs, classes, True, bowl_word=("left", "position", None, []))
+    assert checked == 1

@@ -126,8 +126,8 @@ def command(
         bool,
         typer.Option(
             "--same-grounding",
-            help="--compare: the paper's system grounds as ours does (with the relation "
-            "check), so the difference is the listening's alone.",
+            help="--compare: the paper's system grounds as ours does (with the relation and bowl "
+            "checks), so the difference is the listening's alone.",
         ),
     ] = False,
     confidence: ConfidenceOpt = None,

@@ -22,7 +22,7 @@ from avgcli.annotations.cocoeval import coco_map
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
 from avgcli.grounding.infer import SceneScores, score_scenes, select
 from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import InstructionRefused, parse_instruction
+from avgcli.grounding.parse import InstructionRefused, bowl_colours, parse_instruction
 from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
@@ -95,6 +95,7 @@ def evaluate_split(
     ok = np.zeros(len(instr.texts), bool)
     picked: dict[int, tuple[list[int], int | None]] = {}
     parsed = [_parse_or_none(t, ds) for t in instr.texts]
+    colours = bowl_colours(ds.manifest)
     S = len(scenes.scene_ids)
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
@@ -121,7 +122,11 @@ def evaluate_split(
                     if relations and p.relation and p.landmark
                     else None,
                     width=float(net.cfg.image_size),
-                )
+                    bowl_word=(p.destination, p.destination_kind,
+                               scenes.images[s].permute(1, 2, 0).numpy(), colours)
+                    if relations and p.destination and p.destination_kind
+                    else None,
+                )  # fmt: skip
                 picked[i] = (cands, dest)
                 ok[i] = instruction_correct(
                     sc,

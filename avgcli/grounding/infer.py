@@ -144,6 +144,7 @@ def select(
     min_detection: float = MIN_DETECTION,
     relation: tuple[str, str] | None = None,
     width: float = 256.0,
+    bowl_word: tuple[str, str, np.ndarray | None, list[str]] | None = None,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
@@ -152,7 +153,9 @@ def select(
     refers to one bottle by a relation ("the bottle on the banana"), so only the best one is
     returned. ``relation`` ``(word, landmark class)``: that one is the best-scored bottle
     whose box fits the relation to the landmark's most confident box
-    (:mod:`avgcli.grounding.relations`), where one fits; ``width``: the image's, pixels."""
+    (:mod:`avgcli.grounding.relations`), where one fits; ``width``: the image's, pixels.
+    ``bowl_word`` ``(word, kind, rgb, colour words)``: the destination is the bowl the word
+    picks out by hue or by position, where it can tell (:func:`relations.pick_destination`)."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
     sure = scores.det_scores >= min_detection
     is_bottle = ((scores.classes == bottle) & sure).nonzero().flatten().tolist()
@@ -178,6 +181,15 @@ def select(
         bowls = bowls or (scores.classes == bowl).nonzero().flatten().tolist()
         if bowls:
             dest = max(bowls, key=lambda i: float(probs[i, 1]))
+        if bowls and bowl_word is not None:
+            from avgcli.grounding.relations import pick_destination
+
+            ranked_bowls = sorted(bowls, key=lambda i: -float(probs[i, 1]))
+            boxes = {i: tuple(float(v) for v in scores.boxes[i]) for i in ranked_bowls}
+            word, kind, rgb, colours = bowl_word
+            hit = pick_destination(ranked_bowls, boxes, word, kind, rgb, colours)  # type: ignore[arg-type]
+            if hit is not None:
+                dest = hit
     return cands, dest
 
 
@@ -340,7 +352,11 @@ class Grounder:
             if self.relations and parsed.relation and parsed.landmark
             else None,
             width=float(self.net.cfg.image_size),
-        )
+            bowl_word=(parsed.destination, parsed.destination_kind, rgb,
+                       bowl_colours(self.manifest))
+            if self.relations and parsed.destination and parsed.destination_kind
+            else None,
+        )  # fmt: skip
         att = scores.attention[j] if scores.attention is not None else None
         classes = self.net.cfg.classes
         sure = (scores.det_scores >= self.net.cfg.min_detection).nonzero().flatten().tolist()

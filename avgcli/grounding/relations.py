@@ -17,12 +17,18 @@ landmark's box:
 :func:`pick_related` then returns, among the bottles that fit, the one the network scores
 highest; when none fits (a landmark not found, or boxes that fit nothing), the network's own
 best is kept.
+
+The destination gets the same treatment (:func:`pick_destination`): a bowl word ("the green
+bowl", "the left bowl") is checked against the detected bowls' hues or their order from left
+to right, and the network's destination is kept only where the word cannot tell.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
+import numpy as np
 
 from avgcli.grounding.instructions import CONE, DIRECTIONS, MARGIN, REACH, _angle_diff, _gap
 
@@ -60,4 +66,42 @@ def pick_related(
     for i in ranked:
         if fits(rel, boxes[i], landmark, width):
             return i
+    return None
+
+
+def pick_destination(
+    ranked: Sequence[int],
+    boxes: Sequence[Box],
+    word: str,
+    kind: str,
+    rgb: np.ndarray | None,
+    colours: list[str],
+) -> int | None:
+    """The destination bowl the bowl word itself picks out among the detected ``ranked`` bowls
+    (indices, best destination score first; boxes in ``boxes``), or ``None`` when the word
+    cannot tell (then the network's choice stands):
+
+    * ``kind == "colour"``: the best-scored bowl whose hue fits the word
+      (:func:`avgcli.grounding.colour.fits`, the check that refuses "the purple bowl" on a
+      table without one); needs the image ``rgb`` (H, W, 3) uint8;
+    * ``kind == "position"``: with two or three bowls detected, the leftmost, rightmost or
+      (three) middle one by box centre, as the instructions name them (docs/grounding.md).
+    """
+    if kind == "colour":
+        if rgb is None:
+            return None
+        from avgcli.grounding.colour import box_hue, fits
+
+        for i in ranked:
+            if fits(box_hue(rgb, boxes[i]), word, colours):
+                return i
+        return None
+    if kind == "position" and 2 <= len(ranked) <= 3:
+        order = sorted(ranked, key=lambda i: (boxes[i][0] + boxes[i][2]) / 2)
+        if word == "left":
+            return order[0]
+        if word == "right":
+            return order[-1]
+        if word == "middle" and len(order) == 3:
+            return order[1]
     return None

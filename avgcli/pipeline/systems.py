@@ -7,7 +7,7 @@ A *system* is an audio model plus the policy that listens with it:
 * ``no-audio`` — the paper's baseline: no sound, a uniform random choice (online only);
 * ``ours`` — the best recipe's model, active listening (expected-information-gain action
   choice with an early stop; its belief update is posterior fusion), and a relational
-  reference checked by geometry on the detected boxes (:mod:`avgcli.grounding.relations`);
+  reference and the bowl word checked on the detected boxes (:mod:`avgcli.grounding.relations`);
   the paper's system and the baseline take the network's own choice.
 
 Which model each system uses: the flag (``--paper-model``; ``--model`` in eval-offline,
@@ -35,7 +35,7 @@ SYSTEMS: dict[str, tuple[str | None, str, str | None]] = {
 }
 
 
-#: Whether a system's grounding checks a relational reference by geometry on the boxes.
+#: Whether a system's grounding checks a relational reference and the bowl word on the boxes.
 RELATIONS: dict[str, bool] = {"paper": False, "no-audio": False, "ours": True}
 
 
@@ -62,7 +62,7 @@ class System:
 
     @property
     def grounding(self) -> str:
-        return "network + relation check" if self.relations else "network (the paper's)"
+        return "network + relation and bowl checks" if self.relations else "network (the paper's)"
 
     def to_json(self) -> dict[str, Any]:
         return {
