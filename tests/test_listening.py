@@ -110,6 +110,24 @@ def test_settings_no_policy_can_use_are_refused(kw: dict[str, Any]) -> None:
 
 
 # -- scene rules ----------------------------------------------------------------------------
+class Confused(FakeClassifier):
+    """Hears every clip of ``contents`` mostly as ``heard_as`` (posterior ``weight`` against
+    0.2 for the truth): a model that rejects the one holder."""
+
+    def __init__(self, contents: str, heard_as: str, weight: float) -> None:
+        super().__init__()
+        self.k, self.j, self.weight = CLASSES.index(contents), CLASSES.index(heard_as), weight
+
+    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
+        out = super().predict_proba(clips, sample_rate)
+        for i, c in enumerate(clips):
+            if round(float(c.mean()) * 100) - 1 == self.k:
+                out[i] = 0.01
+                out[i, self.j], out[i, self.k] = self.weight, 0.2
+                out[i] /= out[i].sum()
+        return out
+
+
 def test_classification_prior_presupposes_at_least_one_holder() -> None:
     q = 1 / 12
     first = classification_prior([], 5, 12)
@@ -127,26 +145,14 @@ def test_every_bottle_rejected_the_most_likely_goes_to_the_bowl() -> None:
     the episode ends with none_found."""
     text = "Find the bottle with the hawthorn, put it in the green bowl."
 
-    class NeverHawthorn(FakeClassifier):
-        def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
-            out = super().predict_proba(clips, sample_rate)
-            h = CLASSES.index("hawthorn")
-            for i, c in enumerate(clips):
-                if round(float(c.mean()) * 100) - 1 == h:  # the holder sounds half like pill
-                    out[i] = 0.01
-                    out[i, CLASSES.index("pill")] = 0.5
-                    out[i, h] = 0.2
-                    out[i] /= out[i].sum()
-            return out
-
     conf = {a: np.eye(N) * 5 + 1 for a in ACTIONS}
-    with_rules = ActiveListen(NeverHawthorn(), list(ACTIONS), 16000, conf, threshold=0.97)
+    deaf = Confused("hawthorn", "pill", 0.5)  # the holder sounds half like pill
+    with_rules = ActiveListen(deaf, list(ACTIONS), 16000, conf, threshold=0.97)
     ep, cell = _episode(["pill", "hawthorn", "oyster"], text, with_rules)
     assert ep.fallback == 1 and ep.placed == ["bottle_1"] and not ep.none_found
     assert cell.log.count("pick") == 4  # three heard, the most likely picked again
     assert cell.world.get("bottle_1").in_bowl == "bowl_0"
-    without = ActiveListen(NeverHawthorn(), list(ACTIONS), 16000, conf, threshold=0.97,
-                           scene_rules=False)  # fmt: skip
+    without = ActiveListen(deaf, list(ACTIONS), 16000, conf, threshold=0.97, scene_rules=False)
     ep2, _ = _episode(["pill", "hawthorn", "oyster"], text, without)
     assert ep2.fallback is None and ep2.none_found and ep2.placed == []
 
@@ -156,25 +162,13 @@ def test_classification_with_every_bottle_rejected_places_the_most_likely() -> N
     every bottle; at least one holds pills, so the most likely one goes to the bowl."""
     text = f"Find all the {M.content('pill').plural} and put them in the green bowl."
 
-    class HalfPill(FakeClassifier):
-        def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
-            out = super().predict_proba(clips, sample_rate)
-            p = CLASSES.index("pill")
-            for i, c in enumerate(clips):
-                if round(float(c.mean()) * 100) - 1 == p:
-                    out[i] = 0.01
-                    out[i, CLASSES.index("tablet")] = 0.6
-                    out[i, p] = 0.2
-                    out[i] /= out[i].sum()
-            return out
-
     conf = {a: np.eye(N) * 5 + 1 for a in ACTIONS}
-    act = ActiveListen(HalfPill(), list(ACTIONS), 16000, conf, threshold=0.97)
+    act = ActiveListen(Confused("pill", "tablet", 0.6), list(ACTIONS), 16000, conf, threshold=0.97)
     ep, cell = _episode(["oyster", "pill", "hawthorn"], text, act)
     assert ep.type == "classification"
     assert cell.world.get("bottle_1").in_bowl == "bowl_0"
     assert ep.fallback == 1 and ep.placed == ["bottle_1"] and not ep.none_found
-    off = ActiveListen(HalfPill(), list(ACTIONS), 16000, conf, threshold=0.97,
+    off = ActiveListen(Confused("pill", "tablet", 0.6), list(ACTIONS), 16000, conf, threshold=0.97,
                        scene_rules=False)  # fmt: skip
     ep2, _ = _episode(["oyster", "pill", "hawthorn"], text, off)
     assert ep2.fallback is None and ep2.none_found and ep2.placed == []
