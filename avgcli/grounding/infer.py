@@ -163,16 +163,13 @@ def select(
     cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
     if single:
         cands = cands[:1]
+    boxes = [(b[0], b[1], b[2], b[3]) for b in scores.boxes.tolist()]  # for the checks
     if relation is not None and relation[1] in classes:
         from avgcli.grounding.relations import pick_related
 
         lm = (scores.classes == classes.index(relation[1])).nonzero().flatten().tolist()
-        lm_box = None
-        if lm:
-            best = max(lm, key=lambda i: float(scores.det_scores[i]))
-            lm_box = tuple(float(v) for v in scores.boxes[best])
-        boxes = {i: tuple(float(v) for v in scores.boxes[i]) for i in ranked}
-        hit = pick_related(ranked, boxes, lm_box, relation[0], width)  # type: ignore[arg-type]
+        lm_box = boxes[max(lm, key=lambda i: float(scores.det_scores[i]))] if lm else None
+        hit = pick_related(ranked, boxes, lm_box, relation[0], width)
         if hit is not None:
             cands = [hit]
     dest = None
@@ -185,9 +182,8 @@ def select(
             from avgcli.grounding.relations import pick_destination
 
             ranked_bowls = sorted(bowls, key=lambda i: -float(probs[i, 1]))
-            boxes = {i: tuple(float(v) for v in scores.boxes[i]) for i in ranked_bowls}
             word, kind, rgb, colours = bowl_word
-            hit = pick_destination(ranked_bowls, boxes, word, kind, rgb, colours)  # type: ignore[arg-type]
+            hit = pick_destination(ranked_bowls, boxes, word, kind, rgb, colours)
             if hit is not None:
                 dest = hit
     return cands, dest
@@ -251,11 +247,11 @@ class Grounder:
         self.net = net.eval()
         self.vocab = vocab
         self.manifest = manifest
-        #: check a relational reference by geometry on the detected boxes (relations.py)
+        #: check a relational reference and the bowl word on the detected boxes (relations.py)
         self.relations = relations
 
     def variant(self, relations: bool) -> Grounder:
-        """The same network with the relation check on or off (no copy of the weights)."""
+        """The same network with the relation and bowl checks on or off (no weights copied)."""
         return Grounder(self.net, self.vocab, self.manifest, relations)
 
     @classmethod

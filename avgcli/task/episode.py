@@ -343,14 +343,14 @@ def _execute(
                     break
         else:
             ratios = []
-            for k, i in enumerate(range(len(cands))):
+            for i in range(len(cands)):
                 picked = pick(i)
                 if picked is None:
                     continue
                 ex = picked
                 result.examined.append(ex)
                 prior = (
-                    classification_prior(ratios, len(cands) - k, n_classes(listener))
+                    classification_prior(ratios, len(cands) - i, n_classes(listener))
                     if rules
                     else None
                 )
