@@ -3,7 +3,8 @@
 A model folder holds::
 
     weights.pt          torch.save(state_dict) — loaded with weights_only=True, never unpickled
-    config.json         recipe, model shape, feature spec, classes, decision method, data hash
+    config.json         recipe, model shape, feature spec, classes, decision method, data hash,
+                        the unknown-sound rule (``"unknown"``, :mod:`avgcli.audio.unknown`)
     normalisation.json  per-feature mean and std of the training frames
     metrics.json        validation (and cross-validation) accuracies, training time
     MODEL_CARD.md       what it is, what it was trained on (the audio table's hash)
@@ -28,6 +29,7 @@ from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
 from avgcli.audio.netconfig import ModelConfig
 from avgcli.audio.networks import build_model, config_of, pad_batch
+from avgcli.audio.unknown import UnknownRule
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 from avgcli.weights import load_weights_into
@@ -117,6 +119,12 @@ class AudioClassifier:
                     self._seen.pop(next(iter(self._seen)))  # the oldest
                 self._seen[keys[i]] = p
         return np.stack([self._seen[k] for k in keys])
+
+    @property
+    def unknown_rule(self) -> UnknownRule | None:
+        """The unknown-sound rule stored with the model (None: a model from before it)."""
+        d = self.info.get("unknown")
+        return UnknownRule.from_json(d) if isinstance(d, dict) else None
 
     # -- files -------------------------------------------------------------------------------
     def save(self, folder: Path, metrics: dict[str, Any], card: str) -> None:

@@ -168,6 +168,39 @@ class AudioData:
     def __len__(self) -> int:
         return len(self.clip_ids)
 
+    def without(self, name: str) -> tuple[AudioData, np.ndarray]:
+        """The table without the contents ``name`` (for ``--hold-out``), and the kept clips.
+
+        The remaining contents keep their order and are renumbered ``0..N-2``; the returned
+        ``(n_kept,)`` array holds the kept clips' indices into this table.
+
+        Raises:
+            UsageError: ``name`` is not one of the table's contents.
+        """
+        if name not in self.classes:
+            from avgcli.errors import unknown
+
+            raise unknown("contents", name, self.classes, "--hold-out")
+        drop = self.classes.index(name)
+        keep = np.flatnonzero(self.objects != drop)
+        remap = np.arange(len(self.classes)) - (np.arange(len(self.classes)) > drop)
+        return (
+            AudioData(
+                clip_ids=[self.clip_ids[i] for i in keep],
+                waves=[self.waves[i] for i in keep],
+                objects=remap[self.objects[keep]],
+                actions=self.actions[keep],
+                takes=self.takes[keep],
+                groups=self.groups[keep],
+                splits=self.splits[keep],
+                sample_rate=self.sample_rate,
+                classes=[c for c in self.classes if c != name],
+                action_names=self.action_names,
+                data_hash=self.data_hash,
+            ),
+            keep,
+        )
+
 
 def load_audio(ds: Dataset) -> AudioData:
     """Read and decode ``tables/audio.parquet``, resampling any clip not at the manifest rate."""

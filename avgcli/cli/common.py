@@ -83,6 +83,15 @@ CalibrateOpt = Annotated[
         show_default=False,
     ),
 ]
+UnknownOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--unknown/--no-unknown",
+        help="Active listening: put back a bottle it would take whose sound fits none of the "
+        "known contents, and say so (default: the manifest's audio.unknown_check).",
+        show_default=False,
+    ),
+]
 ResumeOpt = Annotated[
     bool, typer.Option("--resume", help="Continue from the model folder's checkpoint.")
 ]

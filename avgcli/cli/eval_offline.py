@@ -13,6 +13,7 @@ from avgcli.cli.common import (
     DatasetOpt,
     JsonOpt,
     MaxActionsOpt,
+    UnknownOpt,
     fail,
     handle_errors,
     note,
@@ -130,9 +131,18 @@ def command(
             "checks), so the difference is the listening's alone.",
         ),
     ] = False,
+    hold_out: Annotated[
+        str | None,
+        typer.Option(
+            "--hold-out",
+            help="--audio-only: --model was trained without this contents (train-audio "
+            "--hold-out); report how often its bottles, and the known ones, are called unknown.",
+        ),
+    ] = None,
     confidence: ConfidenceOpt = None,
     max_actions: MaxActionsOpt = None,
     calibrate: CalibrateOpt = None,
+    unknown: UnknownOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -172,9 +182,10 @@ def command(
             bench_scale=bench_scale,
             bench_seed=bench_seed,
             phrasings=phrasings,
+            hold_out=hold_out,
             shift=shift,
             shift_seed=shift_seed,
-            listen=ListenSettings(confidence, max_actions, calibrate),
+            listen=ListenSettings(confidence, max_actions, calibrate, unknown=unknown),
             same_grounding=same_grounding,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):

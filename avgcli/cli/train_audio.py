@@ -52,6 +52,22 @@ def command(
         int | None,
         typer.Option("--members", help="Ensemble size (default: the recipe's; best uses 3)."),
     ] = None,
+    hold_out: Annotated[
+        str | None,
+        typer.Option(
+            "--hold-out",
+            help="Train without this contents (to measure how often its bottles are called "
+            "unknown: eval-offline --audio-only --hold-out NAME). The model is not made active.",
+        ),
+    ] = None,
+    unknown_rate: Annotated[
+        float,
+        typer.Option(
+            "--unknown-rate",
+            help="The unknown-sound threshold calls this share of known validation bottles "
+            "unknown.",
+        ),
+    ] = 0.03,
     json_: JsonOpt = False,
 ) -> None:
     """Train on tables/audio.parquet; writes models/audio-RECIPE-SEED and makes it active.
@@ -73,6 +89,8 @@ def command(
             resume=resume,
             out=out,
             members=members,
+            hold_out=hold_out,
+            unknown_rate=unknown_rate,
         )
         main = is_main_rank()
         with progress_bar("train-audio", enabled=main and not json_) as update:

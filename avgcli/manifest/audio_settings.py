@@ -90,6 +90,12 @@ class AudioSettings(StrictModel):
         "least one holder for a classification, an even prior for a yes/no question, the most "
         "likely bottle placed when every one was rejected (docs/task.md).",
     )
+    unknown_check: bool = Field(
+        True,
+        description="Active listening puts back a bottle it would take whose clips fit none of "
+        "the known contents (the model's unknown-sound threshold; docs/lab.md) and says so "
+        "(run-task and eval-offline: --unknown/--no-unknown).",
+    )
 
 
 class FillRange(StrictModel):

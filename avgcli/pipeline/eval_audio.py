@@ -41,6 +41,7 @@ class EvalAudioConfig:
     split: str = "test"
     method: str | None = None  # override the model's decision method
     paper_model: str | None = None  # --compare: the paper recipe's model (default: newest)
+    hold_out: str | None = None  # the model was trained without this contents: unknown figures
 
 
 def resolve_model(ds: Dataset, model: str | None) -> tuple[str, Path]:
@@ -223,18 +224,39 @@ def _figures(rep: Report, t: dict[str, Any], classes: list[str], prefix: str) ->
 
 
 def evaluate_model(
-    ds: Dataset, data: AudioData, folder: Path, split: str, method: str | None
+    ds: Dataset,
+    data: AudioData,
+    folder: Path,
+    split: str,
+    method: str | None,
+    hold_out: str | None = None,
 ) -> tuple[AudioClassifier, dict[str, Any]]:
+    """Table I of one model on a split, with its ``"unknown"`` figures
+    (:mod:`avgcli.pipeline.eval_unknown`); with ``hold_out`` Table I covers the other
+    contents and the unknown figures the held-out one too."""
+    from avgcli.pipeline.eval_unknown import check_hold_out, unknown_block
+
     clf = AudioClassifier.load(folder)
-    if clf.classes != data.classes:
+    known, keep = data.without(hold_out) if hold_out is not None else (data, None)
+    rule = check_hold_out(clf, folder, hold_out) if hold_out or clf.unknown_rule else None
+    if clf.classes != known.classes:
         raise UsageError(
-            f"model {folder} knows the classes {clf.classes}, the data set {data.classes}"
+            f"model {folder} knows the classes {clf.classes}, the data set {known.classes}"
+            + ("" if hold_out else "; a model trained with --hold-out goes with --hold-out")
         )
     clips = np.arange(len(data)) if split == "all" else np.flatnonzero(data.splits == split)
     if len(clips) == 0:
         raise UsageError(f"the audio table has no {split!r} clips; rebuild it with more takes")
     probs = clip_probs_for(clf, ds, data, clips)
-    t = table1(probs, clips, data, method or clf.decision)
+    if keep is None:
+        t = table1(probs, clips, data, method or clf.decision)
+    else:  # Table I of the known contents, in the table without the held-out one
+        local = np.full(len(data), -1, dtype=np.int64)
+        local[keep] = np.arange(len(keep))
+        ok = local[clips] >= 0
+        t = table1(probs[ok], local[clips][ok], known, method or clf.decision)
+    if rule is not None:
+        t["unknown"] = unknown_block(clf, rule, probs, clips, data, hold_out)
     t["model"] = str(folder)
     t["trained_on"] = clf.info.get("data_sha256")
     return clf, t
@@ -277,6 +299,8 @@ def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> di
     quiet_warnings()
     if cfg.method is not None and cfg.method not in METHODS:
         raise UsageError(f"--method {cfg.method!r}: use vote or fusion")
+    if cfg.hold_out is not None and cfg.compare:
+        raise UsageError("--hold-out evaluates one held-out model; it does not go with --compare")
     ds = Dataset.open(cfg.dataset)
     models = audio_models(ds, cfg)
     data = load_audio(ds)
@@ -286,7 +310,7 @@ def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> di
     for i, (label, (_, folder)) in enumerate(models.items()):
         if progress is not None:
             progress(i, len(models), label)
-        _clf, t = evaluate_model(ds, data, folder, cfg.split, cfg.method)
+        _clf, t = evaluate_model(ds, data, folder, cfg.split, cfg.method, cfg.hold_out)
         tables[label] = t
         stale = t["trained_on"] != data.data_hash
         note = (
@@ -295,13 +319,21 @@ def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> di
             if stale
             else ""
         )
-        figs = _figures(rep, t, data.classes, prefix=f"audio_{label}_" if cfg.compare else "audio_")
+        classes = [c for c in data.classes if c != cfg.hold_out]
+        figs = _figures(rep, t, classes, prefix=f"audio_{label}_" if cfg.compare else "audio_")
         rep.add_section(
             f"Table I — {label} ({cfg.split} split, {t['bottles']} bottles, "
             f"all actions by {t['method']})",
             f"Model `{folder}`. Accuracy in %.\n\n{table1_markdown(t)}{note}\n\n{figs}",
         )
         rep.set(f"audio.{label}.table1", {k: t[k] for k in ("rows", "average", "method")})
+        if "unknown" in t:
+            from avgcli.pipeline.eval_unknown import unknown_markdown
+
+            rep.add_section(
+                f"Unknown sounds — {label} ({cfg.split} split)", unknown_markdown(t["unknown"])
+            )
+            rep.set(f"audio.{label}.unknown", t["unknown"])
     if cfg.compare:
         rep.add_section(
             f"Paper method vs our best recipe ({cfg.split} split)", compare_markdown(tables)
@@ -318,6 +350,8 @@ def run_eval_audio(cfg: EvalAudioConfig, progress: Progress | None = None) -> di
     else:
         t = next(iter(tables.values()))
         result["table1"] = {"rows": _all_cols(t["rows"]), "average": t["average"]}
+        if "unknown" in t:
+            result["unknown"] = t["unknown"]
     result["markdown"] = (
         compare_markdown(tables) if cfg.compare else table1_markdown(next(iter(tables.values())))
     )

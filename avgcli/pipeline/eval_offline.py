@@ -53,6 +53,7 @@ class EvalOfflineConfig:
     shift_seed: int | None = None  # another shift set from this seed (DATASET/shift-seedN)
     listen: ListenSettings | None = None  # active listening: --confidence, --max-actions
     same_grounding: bool = False  # --compare: both systems ground as ours (listening alone)
+    hold_out: str | None = None  # --audio-only: the model was trained without this contents
 
 
 @on_disk_full(  # a bench set being recorded says more (record resumes)
@@ -71,6 +72,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
         raise UsageError("--rrd logs the grounding test scenes; it does not go with --audio-only")
     if cfg.observer is not None and cfg.scene is not None:
         raise UsageError("--rrd logs the grounding test scenes of all types; drop --scene")
+    if cfg.hold_out is not None and not cfg.audio_only:
+        raise UsageError(
+            "--hold-out scores a model trained without one contents; it goes with --audio-only"
+        )
     if cfg.same_grounding and not cfg.compare:
         raise UsageError("--same-grounding goes with --compare")
     if cfg.paper_model is not None and not cfg.compare:
@@ -115,10 +120,15 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
                 split=cfg.split,
                 method=cfg.method,
                 paper_model=cfg.paper_model,
+                hold_out=cfg.hold_out,
             ),
             progress=progress,
         )
         md.append(audio.pop("markdown"))
+        if "unknown" in audio:
+            from avgcli.pipeline.eval_unknown import unknown_markdown
+
+            md.append(unknown_markdown(audio["unknown"]))
         out.update({k: v for k, v in audio.items() if k != "report_dir"})
         if cfg.compare:  # how each system's listening decides a bottle, and calibration
             from avgcli.pipeline.listening import listening_section

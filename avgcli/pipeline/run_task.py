@@ -188,6 +188,7 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
                         error=ep.error,
                         misses=[m["kind"] for m in ep.misses],
                         none_found=ep.none_found,
+                        unknown=ep.unknown,
                         truth=None if truth is None else asdict(truth),
                     )
                     say(_episode_line(policy, k, text, ep))
@@ -255,6 +256,9 @@ def _episode_line(policy: str, k: int, text: str, ep: EpisodeResult) -> str:
     why = f", refused: {ep.refused}" if ep.refused else ""
     if ep.misses:
         why += ", grounding miss: " + ", ".join(m["kind"] for m in ep.misses)
+    if ep.unknown:
+        which = ", ".join(f"#{c + 1}" for c in ep.unknown)
+        why += f", put back as an unknown sound (fits no known contents): bottle {which}"
     if ep.none_found:
         why += f", no bottle here holds {ep.content}"
     return f"[{policy}] #{k + 1}: {text}  -> {mark} ({ep.sound_actions} sound actions{why})"

@@ -132,6 +132,7 @@ class ListenSettings:
     max_actions: int | None = None
     calibrate: bool | None = None
     scene_rules: bool | None = None
+    unknown: bool | None = None  # put back a bottle whose sound fits no known contents
 
     def check(self) -> None:
         """Refuse settings no policy can use (a one-line :class:`UsageError`)."""
@@ -161,6 +162,10 @@ def active_listener(
         temperature=view.temperature() if calibrate else 1.0,
         max_actions=m.audio.active_max_actions if st.max_actions is None else st.max_actions,
         scene_rules=m.audio.active_scene_rules if st.scene_rules is None else st.scene_rules,
+        unknown=clf.unknown_rule
+        if (m.audio.unknown_check if st.unknown is None else st.unknown)
+        else None,
+        method=clf.decision,
     )
 
 

@@ -46,11 +46,13 @@ from avgcli.audio.splits import assign_folds
 from avgcli.audio.table import AudioData, load_audio
 from avgcli.audio.training import (
     NOISE_CONTENT,
+    FitJob,
     evaluate,
     fit_ensemble,
     prepare_fit,
     select_units,
 )
+from avgcli.audio.unknown import DEFAULT_RATE, UnknownRule, bottle_scores, fit_rule
 from avgcli.errors import UsageError, on_disk_full
 from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import ModelEntry
@@ -74,6 +76,8 @@ class TrainAudioConfig:
     members: int | None = None  # ensemble size (default: the recipe's)
     cache: bool = True
     activate: bool = True
+    hold_out: str | None = None  # train without this contents (the unknown-sound measurement)
+    unknown_rate: float = DEFAULT_RATE  # share of known val bottles the unknown rule refuses
 
 
 # -- training ------------------------------------------------------------------------------
@@ -133,6 +137,8 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
     t0 = time.perf_counter()
     quiet_warnings()
     recipe = get_recipe(cfg.recipe, cfg.epochs, cfg.members)
+    if not 0.0 <= cfg.unknown_rate < 0.5:
+        raise UsageError(f"--unknown-rate {cfg.unknown_rate} must be in [0, 0.5)")
     if cfg.epochs is not None and cfg.epochs < 1:
         raise UsageError(f"--epochs {cfg.epochs} must be at least 1")
     if cfg.folds is not None and cfg.folds < 2:
@@ -150,7 +156,11 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         units, owner, _ = cached_features(
             ds.root if cfg.cache else None, data.data_hash, spec, data.waves
         )
-        name = cfg.out or f"audio-{recipe.name}-{seed}"
+        if cfg.hold_out is not None:
+            data, units, owner = hold_out(data, units, owner, cfg.hold_out)
+        name = cfg.out or f"audio-{recipe.name}-{seed}" + (
+            f"-without-{cfg.hold_out}" if cfg.hold_out else ""
+        )
         folder = ds.root / "models" / name
         metrics: dict[str, Any] = {}
         if cfg.folds:
@@ -182,6 +192,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         train_u = job.train
         norm = job.norm
         res = fit_ensemble(job)
+        rule = unknown_rule(res.model, job, cfg.unknown_rate, device)
         train_seconds = time.perf_counter() - t0
         metrics.update(
             {
@@ -206,6 +217,8 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                     "data_sha256": data.data_hash,
                     "dataset": ds.manifest.name,
                     "created": datetime.now(UTC).isoformat(),
+                    "unknown": rule.to_json(),
+                    **({"held_out": cfg.hold_out} if cfg.hold_out else {}),
                 },
             )
             clf.save(folder, metrics, _card(name, recipe, data, metrics, ds))
@@ -217,7 +230,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                     data_sha256=data.data_hash,
                     metrics={k: float(v) for k, v in metrics.items() if isinstance(v, int | float)},
                 )
-                if cfg.activate:
+                if cfg.activate and cfg.hold_out is None:  # it does not know every contents
                     m.active_models["audio"] = name
                     m.audio.decision = recipe.decision
         from avgcli.stats import wilson  # 95 % intervals over the bottles
@@ -228,7 +241,10 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
             "val_accuracy": round(res.best_val, 4),
             "val_accuracy_ci": wilson(min(res.best_val * n_val, n_val), n_val),
             "train_seconds": round(train_seconds, 2),
+            "unknown": rule.to_json(),
         }
+        if cfg.hold_out:
+            result["held_out"] = cfg.hold_out
         if "cv_accuracy" in metrics:
             n_all = len(np.unique(data.groups))
             result["cv_accuracy"] = round(metrics["cv_accuracy"], 4)
@@ -236,6 +252,34 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
         return result
     finally:
         dist_utils.shutdown(info)
+
+
+def hold_out(
+    data: AudioData, units: list[np.ndarray], owner: np.ndarray, name: str
+) -> tuple[AudioData, list[np.ndarray], np.ndarray]:
+    """The table and its feature units without the contents ``name`` (clips renumbered)."""
+    if len(data.classes) < 3:
+        raise UsageError(f"--hold-out {name}: at least two other contents must stay to train on")
+    kept, keep = data.without(name)
+    local = np.full(len(data), -1, dtype=np.int64)
+    local[keep] = np.arange(len(keep))
+    sel = np.flatnonzero(local[owner] >= 0)
+    return kept, [units[i] for i in sel], local[owner[sel]]
+
+
+def unknown_rule(
+    model: torch.nn.Module, job: FitJob, rate: float, device: torch.device
+) -> UnknownRule:
+    """The unknown-sound rule fitted on the job's validation bottles (all of known contents)."""
+    from avgcli.audio.classifier import clip_probabilities, unit_probabilities
+
+    probs_u = unit_probabilities(model, job.val.feats, job.norm, device)
+    local = {c: i for i, c in enumerate(job.val_clips.tolist())}
+    owner_local = np.array([local[o] for o in job.val.owner.tolist()], dtype=np.int64)
+    method = job.recipe.decision
+    probs = clip_probabilities(probs_u, owner_local, len(job.val_clips), method)
+    scores = bottle_scores(probs, job.data.groups[job.val_clips], method)
+    return fit_rule(list(scores.values()), rate)
 
 
 def _cross_validate(

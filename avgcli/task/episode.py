@@ -112,6 +112,7 @@ class EpisodeResult:
     misses: list[dict[str, Any]] = field(default_factory=list)  # {"kind", "candidate", "message"}
     none_found: bool = False  # every bottle found was heard and none holds the contents
     fallback: int | None = None  # every one rejected: this candidate was picked again, placed
+    unknown: list[int] = field(default_factory=list)  # candidates whose sound fit no contents
 
     def miss(self, kind: str, candidate: int | None = None, message: str = "") -> None:
         """Count a grounding miss of ``kind`` (one of :data:`MISS_KINDS`)."""
@@ -254,6 +255,9 @@ def _execute(
             beliefs=heard.beliefs or None,
             gains=heard.gains or None,
         )
+        if heard.unknown:  # the task puts it back below (it is not the target), and says so
+            result.unknown.append(ex.candidate)
+            log("unknown_sound", candidate=ex.candidate, actions=len(heard.actions))
         return heard
 
     def place(ex: Examined) -> bool:
@@ -280,8 +284,9 @@ def _execute(
     def fall_back() -> bool:
         """The scene rule for a table where every bottle heard was put back: the most likely
         holder is picked again and placed. False when no belief was kept (the paper's
-        policy) or nothing was heard."""
-        if not rules:
+        policy), nothing was heard, or a bottle was called an unknown sound (it may be the
+        holder: placing another would be a guess against the evidence)."""
+        if not rules or result.unknown:  # a bottle that fits no contents may be the one
             return False
         scored = [(e.heard.likelihood_ratio(), e) for e in result.examined]
         kept = [(lr, e) for lr, e in scored if lr is not None]
@@ -326,7 +331,8 @@ def _execute(
                 place(ex)
                 break
             lr = heard.likelihood_ratio()
-            ratios.append(1.0 if lr is None else lr)  # no belief kept: nothing learnt
+            # no belief kept, or a sound of no known contents: nothing learnt about the rest
+            ratios.append(1.0 if lr is None or heard.unknown else lr)
             put_back(ex)
         else:  # every candidate was heard (or had nothing to grasp) and none was the target
             if not fall_back():
@@ -356,7 +362,7 @@ def _execute(
                 )
                 heard = listen(ex, prior)
                 lr = heard.likelihood_ratio()
-                ratios.append(1.0 if lr is None else lr)
+                ratios.append(1.0 if lr is None or heard.unknown else lr)
                 if heard.is_target:
                     if not place(ex):
                         break

@@ -37,6 +37,8 @@ from typing import Protocol
 
 import numpy as np
 
+from avgcli.audio.unknown import UnknownRule
+
 PerformFn = Callable[[str], np.ndarray]  # action name -> mono float32 samples
 
 
@@ -62,6 +64,8 @@ class Heard:
     prior_target: float | None = None  # P(target) before the first clip (active policy)
     beliefs: list[list[float]] = field(default_factory=list)  # active: belief after each clip
     gains: list[dict[str, float]] = field(default_factory=list)  # active: EIG before each action
+    #: the clips fit none of the known contents (avgcli.audio.unknown): not placed, put back
+    unknown: bool = False
 
     def likelihood_ratio(self) -> float | None:
         """What the clips said about "target": posterior odds / prior odds (``None`` when
@@ -176,6 +180,8 @@ class ActiveListen:
         temperature: float = 1.0,
         max_actions: int | None = None,
         scene_rules: bool = True,
+        unknown: UnknownRule | None = None,
+        method: str = "fusion",
     ) -> None:
         missing = [a for a in actions if a not in confusions]
         if missing:
@@ -200,6 +206,12 @@ class ActiveListen:
         self.per_action = math.ceil(self.max_actions / len(actions))
         #: the task logic may use what the instruction implies about the table (episode.py)
         self.scene_rules = scene_rules
+        #: a bottle about to be taken whose clips fit no known contents is called unknown
+        self.unknown, self.method = unknown, method
+
+    def sounds_unknown(self, posts: list[list[float]]) -> bool:
+        """Whether the raw clip posteriors heard so far fit none of the known contents."""
+        return self.unknown is not None and self.unknown.is_unknown(np.asarray(posts), self.method)
 
     def expected_gain(self, belief: np.ndarray, action: str, t: int) -> float:
         c = self.confusions[action]
@@ -247,14 +259,20 @@ class ActiveListen:
                 belief = belief * self.confusions[action][:, int(np.argmax(post))]
             belief /= belief.sum()
             beliefs.append(belief.round(4).tolist())
-            if belief[t] >= self.threshold or belief[t] <= 1 - self.threshold:
+            if belief[t] <= 1 - self.threshold:
                 break
+            if belief[t] >= self.threshold and not self.sounds_unknown(posts):
+                break  # sure it is the target; a doubtful sound listens on while budget lasts
         # The answer is the belief's arg-max, as the paper's rule decides: after an early stop
         # it agrees with the threshold (P(target) >= thr > 0.5, or <= 1 - thr < 1 / n), and
         # after all four actions it is exactly posterior fusion. "P(target) >= 0.5" instead
         # turned away true targets that fusion would have taken (12 classes: the arg-max
         # can sit well below 0.5).
         decided = self.classifier.classes[int(np.argmax(belief))]
+        if decided == target and self.sounds_unknown(posts):
+            return Heard(
+                "unknown", False, done, posts, float(belief[t]), p0, beliefs, eigs, unknown=True
+            )
         return Heard(decided, decided == target, done, posts, float(belief[t]), p0, beliefs, eigs)
 
 

@@ -1,0 +1,149 @@
+"""Does the audio model say "I don't know" to a contents it never heard? All 12 hold-outs.
+
+    .venv/bin/python benchmarks/unknown_sounds.py -d DATASET [--pool DATASET/bench-seedS]
+        [--contents a,b,...] [--epochs 30] [--members 1] [--rate 0.03] [--json] [--out F]
+
+For every contents (or those of ``--contents``) it trains a model without it
+(``avg train-audio --hold-out NAME``, into ``models/audio-unknown-NAME``; a finished one is
+reused, so the run resumes), then scores bottles of the pool (default: the data set's test
+split; a bench folder: all its clips) with the rule stored with the model: the share of the
+held-out contents' bottles called unknown, the share of the other contents' bottles called
+unknown, and the AUROC between the two. The three candidate scores of
+:mod:`avgcli.audio.unknown` are compared on the data set's *validation* split (AUROC, each
+with its threshold fitted on the validation known bottles), which is where the default was
+chosen; the pool is only measured. Averages are over the hold-outs, as the target asks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-d", "--dataset", type=Path, required=True)
+    ap.add_argument("--pool", type=Path, default=None, help="a bench folder (all its clips)")
+    ap.add_argument("--contents", default=None, help="comma-separated (default: all)")
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--members", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=0.03)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    from avgcli.audio.classifier import AudioClassifier
+    from avgcli.audio.table import load_audio
+    from avgcli.audio.unknown import SCORES, auroc, bottle_scores, fit_rule
+    from avgcli.manifest.io import Dataset
+    from avgcli.pipeline.eval_audio import clip_probs_for
+    from avgcli.pipeline.eval_unknown import unknown_block
+    from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
+
+    ds = Dataset.open(args.dataset)
+    pool_ds = Dataset.open(args.pool) if args.pool else ds
+    data = load_audio(ds)
+    pool = load_audio(pool_ds)
+    if pool.classes != data.classes:
+        sys.exit(f"the pool's contents {pool.classes} are not the data set's {data.classes}")
+    names = args.contents.split(",") if args.contents else list(data.classes)
+    pool_clips = np.arange(len(pool)) if args.pool else np.flatnonzero(pool.splits == "test")
+    val_clips = np.flatnonzero(data.splits == "val")
+    rows: dict[str, dict] = {}
+    for name in names:
+        folder = ds.root / "models" / f"audio-unknown-{name}"
+        t0 = time.perf_counter()
+        if not (folder / "config.json").is_file():
+            run_train_audio(
+                TrainAudioConfig(
+                    dataset=ds.root, recipe="best", epochs=args.epochs, members=args.members,
+                    hold_out=name, out=folder.name, unknown_rate=args.rate,
+                )
+            )  # fmt: skip
+        train_s = time.perf_counter() - t0
+        clf = AudioClassifier.load(folder)
+        rule = clf.unknown_rule
+        assert rule is not None and clf.info.get("held_out") == name
+        held = data.classes.index(name)
+        # Design: every score's AUROC on the validation split (held-out bottles vs known).
+        vp = clip_probs_for(clf, ds, data, val_clips)
+        vg = data.groups[val_clips]
+        is_held = {int(g): int(data.objects[val_clips][vg == g][0]) == held for g in np.unique(vg)}
+        design = {}
+        for score in SCORES:
+            s = bottle_scores(vp, vg, clf.decision, score)
+            known = [v for g, v in s.items() if not is_held[g]]
+            unk = [v for g, v in s.items() if is_held[g]]
+            r = fit_rule(known, args.rate, score)
+            design[score] = {
+                "auroc": auroc(known, unk),
+                "held_out_called_unknown": float(np.mean([v < r.threshold for v in unk])),
+            }
+        # Measurement on the pool with the stored rule.
+        pp = clip_probs_for(clf, pool_ds, pool, pool_clips)
+        block = unknown_block(clf, rule, pp, pool_clips, pool, name)
+        known_right = []
+        for g in np.unique(pool.groups[pool_clips]):
+            m = pool.groups[pool_clips] == g
+            c = int(pool.objects[pool_clips][m][0])
+            if c != held:
+                from avgcli.audio.decision import decide
+
+                pred = clf.classes[decide(pp[m], clf.decision)[0]]
+                known_right.append(pred == pool.classes[c])
+        block["known_accuracy"] = float(np.mean(known_right))
+        block["val_design"] = design
+        block["train_seconds"] = round(train_s, 1)
+        rows[name] = block
+        print(
+            f"{name:>14}: held-out called unknown {block['held_out_called_unknown']:.3f}, "
+            f"known {block['known_called_unknown']:.3f}, AUROC {block['auroc']:.3f}, "
+            f"known acc {block['known_accuracy']:.3f} ({train_s:.0f} s)",
+            flush=True,
+        )
+
+    def mean(key: str) -> float:
+        return float(np.mean([r[key] for r in rows.values()]))
+
+    summary = {
+        "held_out_called_unknown": mean("held_out_called_unknown"),
+        "known_called_unknown": mean("known_called_unknown"),
+        "auroc": mean("auroc"),
+        "known_accuracy": mean("known_accuracy"),
+        "val_design_auroc": {
+            s: float(np.mean([r["val_design"][s]["auroc"] for r in rows.values()])) for s in SCORES
+        },
+        "hold_outs": len(rows),
+        "pool": str(pool_ds.root),
+        "pool_bottles": len(np.unique(pool.groups[pool_clips])),
+        "recipe": {"name": "best", "epochs": args.epochs, "members": args.members},
+        "rate": args.rate,
+    }
+    out = {"summary": summary, "hold_outs": rows}
+    if args.out:
+        args.out.write_text(json.dumps(out, indent=2))
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(
+            f"\nmean over {len(rows)} hold-outs: held-out called unknown "
+            f"{summary['held_out_called_unknown']:.3f}, known called unknown "
+            f"{summary['known_called_unknown']:.3f}, AUROC {summary['auroc']:.3f}; "
+            f"val AUROC by score: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in summary["val_design_auroc"].items())
+        )
+
+
+if __name__ == "__main__":
+    main()
