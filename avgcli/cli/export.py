@@ -47,6 +47,14 @@ def command(
     min_score: Annotated[
         float, typer.Option("--min-score", help="With --prelabel: keep detections scoring this.")
     ] = 0.5,
+    select: Annotated[
+        int | None,
+        typer.Option(
+            "--select",
+            help="With --prelabel: write only the K scenes the model is least sure of (highest "
+            "summed entropy of its detection scores; docs/annotate.md), to label those first.",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Export the data set's scenes for labelling: RGB frames, 16-bit depth (mm) and a COCO
@@ -61,7 +69,7 @@ def command(
         pin_threads()
         cfg = ExportConfig(
             dataset=dataset, out=out_dir, format=format_, split=split, prelabel=prelabel,
-            model=model, min_score=min_score,
+            model=model, min_score=min_score, select=select,
         )  # fmt: skip
         with progress_bar("export", enabled=not json_) as update:
             result = run_export(cfg, progress=update)

@@ -57,6 +57,22 @@ def command(
     retries: Annotated[
         int, typer.Option("--retries", help="Tries with another seed after a run under it.")
     ] = 1,
+    init_from: Annotated[
+        str | None,
+        typer.Option(
+            "--init-from",
+            help="Fine-tune: start from this trained grounding model (a folder, e.g. the "
+            "simulator's, or a model of this data set) with the few-example schedule "
+            "(docs/annotate.md); new words of the data set get new embeddings.",
+        ),
+    ] = None,
+    freeze: Annotated[
+        str | None,
+        typer.Option(
+            "--freeze",
+            help="With --init-from: none (default) or backbone (its weights stay as they start).",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Train on tables/scenes + instructions; writes models/grounding-... and makes it active.
@@ -82,6 +98,8 @@ def command(
             out=out,
             min_val_tra=min_val_tra,
             retries=retries,
+            init_from=init_from,
+            freeze=freeze,
         )
         main = is_main_rank()
         with progress_bar("train-grounding", enabled=main and not json_) as update:

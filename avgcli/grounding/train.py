@@ -78,6 +78,9 @@ class TrainSettings:
     decoy_rate: float = 0.5
     landmark_weight: float = 0.5
     photometric: bool = True  # redraw light, blur, noise and erased patches every step
+    init_from: str | None = None  # start from this trained model's weights (finetune.py)
+    steps: int | None = None  # at least this many optimiser steps (sets the epochs)
+    freeze: str = "none"  # none, or backbone: its weights stay as they start
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -265,11 +268,29 @@ def train_grounding(
         state = load_torch_file(ckpt_path)
         cfg = GroundingConfig.from_json(json.loads(state["config"]))
         vocab = Vocab.from_json(json.loads(state["vocab"]))
-    else:
+    start: dict[str, torch.Tensor] | None = None
+    if state is None and settings.init_from is not None:
+        from avgcli.grounding.finetune import check_fits, grow_vocab, read_start, remap_classes
+
+        path = Path(settings.init_from)
+        cfg0, vocab0, weights0 = read_start(path)
+        check_fits(cfg0, classes, int(scenes.images.shape[-1]), path)
+        cfg0, weights0, changed = remap_classes(cfg0, weights0, classes)
+        cfg, vocab, start, added = grow_vocab(cfg0, vocab0, weights0, instr.texts)
+        settings.extra.update(words_added=added, classes_added=changed["added"],
+                              classes_dropped=changed["dropped"])  # fmt: skip
+    elif state is None:
         cfg = build_config(ds, scenes, vocab, classes, settings)
     net = GroundingNet(cfg).to(dev)
+    if start is not None:
+        net.load_state_dict(check_state_dict(net, start, Path(str(settings.init_from))))
+    if settings.freeze == "backbone":
+        net.backbone.requires_grad_(False)  # its batch norms still follow the new pictures
+    elif settings.freeze != "none":
+        raise UsageError(f"--freeze {settings.freeze!r}: use none or backbone")
     step_mod: nn.Module = TrainStep(net, settings)
-    opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    trainable = [p for p in net.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=settings.lr, weight_decay=settings.weight_decay)
     start_epoch, step, history, seconds = 0, 0, [], 0.0
     if state is not None:
         net.load_state_dict(check_state_dict(net, state["model"], ckpt_path))
@@ -289,6 +310,8 @@ def train_grounding(
     n_scenes = len({int(i) for i in instr.scene})
     settings.images_per_step = max(1, min(settings.images_per_step, n_scenes // info.world_size))
     steps_per_epoch = max(1, n_scenes // settings.images_per_step // info.world_size)
+    if settings.steps is not None:  # the fine-tuning schedule counts steps (finetune.py)
+        settings.epochs = max(1, -(-settings.steps // steps_per_epoch))
     total = steps_per_epoch * settings.epochs
     aug = Photometric() if settings.photometric else None
     net.train()
@@ -329,7 +352,7 @@ def train_grounding(
             )
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            nn.utils.clip_grad_norm_(trainable, 10.0)
             opt.step()
             step += 1
             sums["loss"] += float(loss.detach())

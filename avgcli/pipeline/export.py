@@ -61,6 +61,7 @@ class ExportConfig:
     prelabel: bool = False
     model: Path | None = None  # grounding model folder or key (default: active)
     min_score: float = 0.5
+    select: int | None = None  # --prelabel: only the K scenes the model is least sure of
 
 
 def _scene_records(ds: Dataset, split: str | None) -> list[tuple[Recording, dict[str, Any]]]:
@@ -93,6 +94,21 @@ def _depth_mm_png(ds: Dataset, rec: Recording, meta: dict[str, Any]) -> bytes:
     return buf.tobytes()
 
 
+#: Detections below this score are taken as background by the selection rule.
+SELECT_FLOOR = 0.05
+
+
+def detection_entropy(scores: np.ndarray) -> float:
+    """How unsure the candidate head is about one picture: the summed binary entropy (bits)
+    of its detection scores ``(n,)`` above :data:`SELECT_FLOOR` (after NMS). A box scored
+    0.5 adds a whole bit, a sure object (0.99) or sure background (0.01) almost nothing, so
+    pictures with many half-believed boxes (clutter taken for a bottle, a half-hidden bowl)
+    come first: the ones a labeller's correction teaches most."""
+    p = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, 1 - 1e-6)
+    p = p[p >= SELECT_FLOOR]
+    return float(-(p * np.log2(p) + (1 - p) * np.log2(1 - p)).sum())
+
+
 class _Prelabeller:
     """The grounding model's candidate detections for one image (no sentence needed)."""
 
@@ -101,6 +117,10 @@ class _Prelabeller:
 
         self.net, self.vocab = load_model(folder)
         self.classes = list(self.net.cfg.classes)
+
+    def uncertainty(self, rgb: np.ndarray) -> float:
+        """:func:`detection_entropy` of the picture ``rgb (H, W, 3)`` uint8."""
+        return detection_entropy(self(rgb, 0.0)[1])
 
     def __call__(self, rgb: np.ndarray, min_score: float) -> tuple[np.ndarray, np.ndarray, list]:
         import torch
@@ -180,12 +200,24 @@ def run_export(cfg: ExportConfig, progress: Progress | None = None) -> dict[str,
     out = cfg.out
     if out.resolve() == ds.root.resolve() or ds.root.resolve() in out.resolve().parents:
         raise UsageError(f"--out {out} lies inside the data set {ds.root}; export elsewhere")
+    if cfg.select is not None:
+        if not cfg.prelabel:
+            raise UsageError("--select ranks scenes by the model's drafts; add --prelabel")
+        if not 1 <= cfg.select <= len(recs):
+            raise UsageError(
+                f"--select {cfg.select}: the data set has {len(recs)} recorded scenes"
+                f"{f' in {cfg.split}' if cfg.split else ''}; choose 1..{len(recs)}"
+            )
     unlabelled = sum(meta.get("layout") is None for _, meta in recs)
     pre = None
-    if cfg.prelabel and unlabelled:
+    if cfg.prelabel and (unlabelled or cfg.select is not None):
         from avgcli.pipeline.models import model_dir
 
         pre = _Prelabeller(model_dir(ds, "grounding", cfg.model, "--model"))
+    selection: dict[str, Any] | None = None
+    if cfg.select is not None and pre is not None:
+        recs, selection = _least_sure(ds, recs, pre, cfg.select, progress)
+        unlabelled = sum(meta.get("layout") is None for _, meta in recs)
     cats = categories(m)
     images: list[dict[str, Any]] = []
     anns: list[dict[str, Any]] = []
@@ -239,7 +271,7 @@ def run_export(cfg: ExportConfig, progress: Progress | None = None) -> dict[str,
     atomic_write_json(out / "annotations.json", doc)
     atomic_write_json(out / "cvat_labels.json", cvat_labels(m))
     atomic_write_text(out / "label_studio.xml", label_studio_config(m))
-    if pre is not None:
+    if pre is not None and drafts:
         atomic_write_json(out / "predictions.json", drafts)
     if progress is not None:
         progress(len(recs), len(recs), "written")
@@ -251,4 +283,34 @@ def run_export(cfg: ExportConfig, progress: Progress | None = None) -> dict[str,
         "labelled": len(images) - unlabelled,
         "prelabelled": n_pre,
         "unlabelled": n_empty,
+        **({"selection": selection} if selection is not None else {}),
+    }
+
+
+def _least_sure(
+    ds: Dataset,
+    recs: list[tuple[Recording, dict[str, Any]]],
+    pre: _Prelabeller,
+    k: int,
+    progress: Progress | None,
+) -> tuple[list[tuple[Recording, dict[str, Any]]], dict[str, Any]]:
+    """The ``k`` scenes of highest :func:`detection_entropy` (ties: recording order), kept in
+    recording order, and what the selection saw."""
+    scores = []
+    for i, (rec, _) in enumerate(recs):
+        if progress is not None:
+            progress(i, 2 * len(recs), f"ranking {rec.id}")
+        rgb = cv2.imdecode(np.frombuffer(ds.path(rec.path).read_bytes(), np.uint8), 1)
+        if rgb is None:
+            raise UsageError(f"image {rec.path} of {rec.id} is unreadable; re-record the scene")
+        scores.append(pre.uncertainty(cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB)))
+    order = sorted(range(len(recs)), key=lambda i: (-scores[i], i))[:k]
+    chosen = sorted(order)
+    return [recs[i] for i in chosen], {
+        "rule": "detection entropy (bits, summed over the candidate boxes)",
+        "selected": k,
+        "of": len(recs),
+        "selected_mean": round(float(np.mean([scores[i] for i in chosen])), 4),
+        "all_mean": round(float(np.mean(scores)), 4),
+        "scenes": [recs[i][0].id for i in chosen],
     }

@@ -52,6 +52,9 @@ class TrainGroundingConfig:
     lr: float | None = None
     min_val_tra: float | None = None  # None: RECIPE_FLOOR where it applies, else no floor
     retries: int = 1  # more tries with another seed after a run under the floor
+    init_from: str | Path | None = None  # fine-tune from this model (a folder or a model key)
+    freeze: str | None = None  # with init_from: none or backbone (default: FINETUNE's)
+    steps: int | None = None  # at least this many optimiser steps (overrides --epochs)
 
 
 #: The default recipe reaches validation TRA 0.95-0.99 on the tour's and the demo's data sets
@@ -68,11 +71,20 @@ def val_floor(cfg: TrainGroundingConfig, train_scenes: int) -> float:
     the default schedule on at least :data:`RECIPE_MIN_SCENES` training scenes, else 0."""
     if cfg.min_val_tra is not None:
         return cfg.min_val_tra
-    recipe = cfg.epochs is None and not cfg.full and cfg.width is None and cfg.lr is None
+    recipe = (
+        cfg.epochs is None
+        and not cfg.full
+        and cfg.width is None
+        and cfg.lr is None
+        and cfg.init_from is None
+        and cfg.steps is None
+    )
     return RECIPE_FLOOR if recipe and train_scenes >= RECIPE_MIN_SCENES else 0.0
 
 
 def default_name(cfg: TrainGroundingConfig, seed: int) -> str:
+    if cfg.init_from is not None:
+        return f"grounding-ft-s{seed}"
     if cfg.full:
         return f"grounding-full-s{seed}"
     w = cfg.width if cfg.width is not None else 0.125
@@ -98,6 +110,7 @@ def run_train_grounding(
         raise UsageError(f"--min-val-tra {cfg.min_val_tra} must lie in [0, 1]")
     if cfg.retries < 0:
         raise UsageError(f"--retries {cfg.retries} must be at least 0")
+    start = start_model(ds, cfg)
     tries: list[dict[str, Any]] = []
     # under torchrun every rank would have to retry in step: one try there
     retries = cfg.retries if int(os.environ.get("WORLD_SIZE", "1")) == 1 else 0
@@ -108,12 +121,14 @@ def run_train_grounding(
             name = f"{cfg.out}-retry{k}"
         rerun = functools.partial(disk_full_rerun, ds.root / "models" / name, k == 0)
         with on_disk_full(rerun=rerun):  # asked when the disk fills: is there a checkpoint?
-            result = _train_once(ds, cfg, s_k, name, progress, resume=cfg.resume and k == 0)
+            result = _train_once(
+                ds, cfg, s_k, name, progress, resume=cfg.resume and k == 0, start=start
+            )
         if "val_tra" not in result:  # not the main rank
             return result
         tries.append({"seed": s_k, "model_dir": result["model_dir"], "val_tra": result["val_tra"]})
         result["tries"] = tries
-        if result["val_tra"] >= result["val_floor"]:
+        if result["val_tra"] is None or result["val_tra"] >= result["val_floor"]:
             return result
         why = (
             f"train-grounding: validation TRA {result['val_tra']:.3f} with seed {s_k} is far "
@@ -128,6 +143,35 @@ def run_train_grounding(
             f"{why}; train again with another --seed, or set --min-val-tra to accept it"
         )
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def start_model(ds: Dataset, cfg: TrainGroundingConfig) -> Path | None:
+    """The folder of ``--init-from`` (a folder, or a grounding model of the data set), checked
+    to be a grounding model before anything is trained; None without it.
+
+    Raises:
+        UsageError: no such model, a model of the other kind, or flags that need it.
+    """
+    from avgcli.grounding.finetune import FREEZE, read_start
+
+    if cfg.init_from is None:
+        if cfg.freeze is not None:
+            raise UsageError("--freeze goes with --init-from (it fine-tunes a trained model)")
+        return None
+    if cfg.freeze is not None and cfg.freeze not in FREEZE:
+        raise UsageError(f"--freeze {cfg.freeze!r}: use one of {', '.join(FREEZE)}")
+    if cfg.full or cfg.width is not None:
+        raise UsageError("--init-from takes the start model's architecture; drop --full/--width")
+    folder = Path(cfg.init_from)
+    if not folder.is_dir() and str(cfg.init_from) in ds.manifest.models:
+        folder = ds.path(ds.manifest.models[str(cfg.init_from)].path)
+    if not folder.is_dir():
+        raise UsageError(
+            f"--init-from {cfg.init_from}: no such folder and no model of that name in "
+            f"{ds.root}; pass a grounding model folder"
+        )
+    read_start(folder)  # refuses an audio model, a damaged or foreign folder in one line
+    return folder.resolve()
 
 
 def disk_full_rerun(folder: Path, first_try: bool) -> str:
@@ -147,6 +191,7 @@ def _train_once(
     name: str,
     progress: Progress | None,
     resume: bool,
+    start: Path | None = None,
 ) -> dict[str, Any]:
     """One training run with ``seed`` into ``models/<name>``; registers it, and makes it
     active when its validation TRA reaches the floor."""
@@ -160,8 +205,18 @@ def _train_once(
         settings.epochs = cfg.epochs
     if cfg.images_per_step is not None:
         settings.images_per_step = cfg.images_per_step
+    if start is not None:  # the few-example schedule (grounding/finetune.py)
+        from avgcli.grounding.finetune import FINETUNE
+
+        settings.init_from = str(start)
+        settings.lr = FINETUNE["lr"]
+        settings.warmup_steps = FINETUNE["warmup_steps"]
+        settings.freeze = cfg.freeze or FINETUNE["freeze"]
+        settings.steps = FINETUNE["steps"] if cfg.epochs is None else None
     if cfg.lr is not None:
         settings.lr = cfg.lr
+    if cfg.steps is not None:
+        settings.steps = cfg.steps
     folder = ds.root / "models" / name
     t0 = time.perf_counter()
     outcome = train_grounding(ds, folder, settings, cfg.device, resume, progress)
@@ -170,6 +225,8 @@ def _train_once(
     if info.is_main:
         net = outcome.net.cpu()
         thr = calibrate_thresholds(ds, net, outcome.vocab, "val")
+        if thr["instructions"] == 0:  # a few labelled scenes may leave no validation split
+            thr = calibrate_thresholds(ds, net, outcome.vocab, "train") | {"split": "train"}
         net.cfg.min_detection = float(thr["min_detection"])
         net.cfg.target_threshold = float(thr["target_threshold"])
         atomic_write_text(folder / CONFIG, json.dumps(net.cfg.to_json(), indent=2) + "\n")
@@ -183,14 +240,19 @@ def _train_once(
         result["thresholds"] = thr
         result["steps"] = outcome.steps
         result["wall_seconds"] = round(time.perf_counter() - t0, 1)
-        tra = float(val["tra_all"]) if val["tra_all"] == val["tra_all"] else 0.0
+        has_val = val["tra_all"] is not None and val["tra_all"] == val["tra_all"]
+        tra = float(val["tra_all"]) if has_val else 0.0
+        if not has_val:
+            floor = result["val_floor"] = 0.0  # nothing to judge a collapse on: kept, active
+            result["note"] = "no validation scenes: thresholds set on the training split"
+            result["val_tra"] = result["val_tra_ci"] = None
         with ds.transaction() as m:  # others may have written meanwhile
             m.models[name] = ModelEntry(
                 kind="grounding",
                 path=ds.rel(folder),
                 created=datetime.now(UTC),
                 data_sha256=data_hash,
-                metrics={"val_tra": float(val["tra_all"])}
+                metrics=({"val_tra": tra} if has_val else {})
                 | ({"val_map50": float(val["map50"])} if val["map50"] is not None else {}),
             )
             if tra >= floor:
