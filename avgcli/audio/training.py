@@ -152,6 +152,8 @@ class FitJob:
     resume: bool = False
     progress: Progress | None = None
     label: str = ""
+    #: start weights, one state dict per ensemble member (``train-audio --init-from``)
+    init: list[dict[str, torch.Tensor]] | None = None
 
 
 def prepare_fit(
@@ -170,19 +172,22 @@ def prepare_fit(
     resume: bool = False,
     progress: Progress | None = None,
     label: str = "",
+    norm: Normaliser | None = None,
+    init: list[dict[str, torch.Tensor]] | None = None,
 ) -> FitJob:
     """The :class:`FitJob` of training on ``train_clips`` and validating on ``val_clips``:
     the training units (with the recipe's noisy copies), the validation units, and the
     normalisation fitted on the training units. The keywords are :class:`FitJob`'s optional
-    fields (default: CPU, no process group, no checkpoint)."""
+    fields (default: CPU, no process group, no checkpoint); ``norm`` and ``init`` (a start
+    model's normalisation and weights) replace the fitted normalisation and random weights."""
     train = training_units(units, owner, data, train_clips, recipe, spec, seed)
     val = select_units(units, owner, data, val_clips)
-    norm = Normaliser.fit(train.feats)
+    norm = norm if norm is not None else Normaliser.fit(train.feats)
     return FitJob(
         train, val, val_clips, data, norm, recipe, seed,
         device=device if device is not None else torch.device("cpu"),
         info=info if info is not None else dist_utils.DistInfo(),
-        checkpoint=checkpoint, resume=resume, progress=progress, label=label,
+        checkpoint=checkpoint, resume=resume, progress=progress, label=label, init=init,
     )  # fmt: skip
 
 
@@ -228,7 +233,10 @@ def fit(job: FitJob) -> FitResult:
         channels=recipe.channels,
     )
     torch.manual_seed(stable_seed(seed, "init"))
-    model = build_one(cfg).to(device)
+    model = build_one(cfg)
+    if job.init is not None:
+        model.load_state_dict(job.init[0])
+    model = model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
     n = len(train.feats)
     big = recipe.batch_size * info.world_size
@@ -361,6 +369,7 @@ def fit_ensemble(job: FitJob) -> FitResult:
             seed=seed if i == 0 else stable_seed(seed, "member", i),
             checkpoint=ck,
             label=f"{job.label}member {i + 1}/{recipe.members} ",
+            init=None if job.init is None else [job.init[i % len(job.init)]],
         )
         results.append(fit(member))
     model = Ensemble([r.model for r in results])

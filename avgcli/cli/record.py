@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Annotated
 
 import typer
@@ -85,6 +86,14 @@ def command(
     rrd: RrdOpt = None,
     view: ViewOpt = False,
     view_web: ViewWebOpt = False,
+    new_object: Annotated[
+        bool,
+        typer.Option(
+            "--new-object",
+            help="Add an --object the manifest does not list as a new contents (then "
+            "train-audio --init-from MODEL learns it; docs/lab.md).",
+        ),
+    ] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Record audio takes (--object/--action or --all) or scene snapshots (--scene N).
@@ -97,6 +106,13 @@ def command(
             raise UsageError("--scene captures scenes; drop --object/--all or drop --scene")
         if scene is not None and (rrd is not None or view or view_web):
             raise UsageError("--rrd/--view log audio takes; drop them with --scene")
+        if obj and not new_object and scene is None and sys.stdin.isatty():
+            from avgcli.manifest.io import Dataset
+            from avgcli.pipeline.enrol import check_new
+
+            new = check_new(Dataset.open(dataset).manifest, list(obj))
+            if new and typer.confirm(f"add {', '.join(new)} to the data set's contents?"):
+                new_object = True
         cfg = RecordConfig(
             dataset=dataset,
             objects=list(obj or []),
@@ -111,6 +127,7 @@ def command(
             driver_options=parse_options(list(driver_opt or [])),
             seed=seed,
             overwrite=overwrite,
+            new_object=new_object,
         )
         with recording("avg record", rrd, view, view_web, blueprint="take") as session:
             if session is not None:

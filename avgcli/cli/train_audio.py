@@ -68,6 +68,14 @@ def command(
             "unknown.",
         ),
     ] = 0.03,
+    init_from: Annotated[
+        str | None,
+        typer.Option(
+            "--init-from",
+            help="Start from this trained audio model (its recipe, features and weights) and "
+            "learn the contents the data set added since (record --new-object); docs/lab.md.",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Train on tables/audio.parquet; writes models/audio-RECIPE-SEED and makes it active.
@@ -91,6 +99,7 @@ def command(
             members=members,
             hold_out=hold_out,
             unknown_rate=unknown_rate,
+            init_from=init_from,
         )
         main = is_main_rank()
         with progress_bar("train-audio", enabled=main and not json_) as update:

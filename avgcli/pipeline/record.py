@@ -64,6 +64,7 @@ class RecordConfig:
     driver_options: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
     overwrite: bool = False
+    new_object: bool = False  # add an --object the manifest does not list (pipeline/enrol.py)
     observer: Any = None  # has on_take(sidecar, samples) (e.g. avgcli.view.takes.TakeRecorder)
 
 
@@ -103,7 +104,8 @@ def _check_fill(fill: tuple[float, float]) -> None:
         raise UsageError(f"--fill {lo}:{hi} is empty; give a range such as --fill 0.2:0.8")
 
 
-def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
+def plan_audio(cfg: RecordConfig, m: Manifest, adding: list[str] | None = None) -> list[_Job]:
+    """The audio takes to record; ``adding``: contents about to be added (not refused)."""
     if cfg.splits:
         raise UsageError("--split picks scene splits; add --scene N or drop --split")
     if cfg.all and cfg.objects:
@@ -113,8 +115,9 @@ def plan_audio(cfg: RecordConfig, m: Manifest) -> list[_Job]:
     if not cfg.all and not cfg.objects:
         raise UsageError("say what to record: --object NAME (and --action), --all, or --scene N")
     for o in objects:
-        if o not in m.content_names:
-            raise unknown("content", o, m.content_names, "--object")
+        if o not in m.content_names and o not in (adding or []):
+            err = unknown("content", o, m.content_names, "--object")
+            raise UsageError(f"{err}; or add it as a new contents with --new-object")
     for a in actions:
         if a not in m.action_names:
             raise unknown("action", a, m.action_names, "--action")
@@ -284,6 +287,18 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     m = ds.manifest
     fill = cfg.fill or (m.protocol.fill.low, m.protocol.fill.high)
     _check_fill(fill)
+    if cfg.new_object and cfg.objects and cfg.scene is None:
+        from avgcli.pipeline.enrol import add_contents, check_new, normalise
+
+        new = check_new(m, cfg.objects)
+        cfg.objects = [normalise(o) for o in cfg.objects]
+        if new:
+            plan_audio(cfg, m, new)  # bad actions or takes are refused before the manifest changes
+            with ds.transaction() as mm:
+                add_contents(mm, new)
+            m = Dataset.open(cfg.dataset).manifest
+    elif cfg.new_object:
+        raise UsageError("--new-object adds the contents of --object to the manifest; add --object")
     jobs = plan_scenes(cfg, m) if cfg.scene is not None else plan_audio(cfg, m)
     seed = cfg.seed if cfg.seed is not None else m.provenance.seed
     driver = driver_for(m.driver, cfg.driver, cfg.driver_options)

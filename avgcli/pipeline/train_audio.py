@@ -78,6 +78,7 @@ class TrainAudioConfig:
     activate: bool = True
     hold_out: str | None = None  # train without this contents (the unknown-sound measurement)
     unknown_rate: float = DEFAULT_RATE  # share of known val bottles the unknown rule refuses
+    init_from: str | Path | None = None  # start from this audio model (audio/enrol.py)
 
 
 # -- training ------------------------------------------------------------------------------
@@ -136,7 +137,14 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
     """Train (and cross-validate) an audio model; returns the ``--json`` object."""
     t0 = time.perf_counter()
     quiet_warnings()
-    recipe = get_recipe(cfg.recipe, cfg.epochs, cfg.members)
+    start = None
+    if cfg.init_from is not None:
+        from avgcli.audio.enrol import load_start, start_recipe
+
+        start = load_start(Path(cfg.init_from))
+        recipe = start_recipe(start, cfg.epochs)
+    else:
+        recipe = get_recipe(cfg.recipe, cfg.epochs, cfg.members)
     if not 0.0 <= cfg.unknown_rate < 0.5:
         raise UsageError(f"--unknown-rate {cfg.unknown_rate} must be in [0, 0.5)")
     if cfg.epochs is not None and cfg.epochs < 1:
@@ -160,7 +168,13 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
             data, units, owner = hold_out(data, units, owner, cfg.hold_out)
         name = cfg.out or f"audio-{recipe.name}-{seed}" + (
             f"-without-{cfg.hold_out}" if cfg.hold_out else ""
-        )
+        ) + ("-enrolled" if start is not None else "")
+        init = None
+        if start is not None:
+            from avgcli.audio.enrol import check_start, start_weights
+
+            check_start(start, spec, data.classes, Path(str(cfg.init_from)))
+            init = start_weights(start, data.classes)
         folder = ds.root / "models" / name
         metrics: dict[str, Any] = {}
         if cfg.folds:
@@ -188,6 +202,8 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
             checkpoint=folder / CHECKPOINT if info.is_main else None,
             resume=cfg.resume,
             progress=progress,
+            norm=start.norm if start is not None else None,
+            init=init,
         )
         train_u = job.train
         norm = job.norm
@@ -219,6 +235,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                     "created": datetime.now(UTC).isoformat(),
                     "unknown": rule.to_json(),
                     **({"held_out": cfg.hold_out} if cfg.hold_out else {}),
+                    **({"init_from": str(cfg.init_from)} if start is not None else {}),
                 },
             )
             clf.save(folder, metrics, _card(name, recipe, data, metrics, ds))
