@@ -33,6 +33,7 @@ EXAMPLES: dict[str, list[str]] = {
         "avg record -d datasets/mine --scene 3 --count 20",
         "avg record -d datasets/mine --scene 3 --split train --driver-opt render=random",
         "avg record -d datasets/mine --all --driver-opt preset=clean --json",
+        "avg record -d datasets/mine --object black_beans --new-object --takes 5",
     ],
     "build-dataset": [
         "avg build-dataset -d datasets/mine",
@@ -46,20 +47,26 @@ EXAMPLES: dict[str, list[str]] = {
         "avg train-audio -d datasets/mine --recipe paper --seed 1",
         "avg train-audio -d datasets/ramp --folds 4 --window 1.0 --json",
         "torchrun --nproc-per-node 2 -m avgcli train-audio -d datasets/mine",
+        "avg train-audio -d datasets/mine --init-from datasets/mine/models/audio-best-0",
+        "avg train-audio -d datasets/mine --hold-out hawthorn --out audio-without-hawthorn",
     ],
     "train-grounding": [
         "avg train-grounding -d datasets/mine",
         "avg train-grounding -d datasets/mine --epochs 4 --resume --json",
+        "avg train-grounding -d datasets/lab --init-from datasets/demo/models/grounding-w0.125-s0",
     ],
     "eval-offline": [
         "avg eval-offline -d datasets/mine                     # Table I + Table III, one report",
         "avg eval-offline -d datasets/mine --audio-only",
         "avg eval-offline -d datasets/mine --grounding-only",
         "avg eval-offline -d datasets/mine --scene 3 --json",
+        "avg eval-offline -d datasets/mine --audio-only --hold-out hawthorn "
+        "--model audio-without-hawthorn --json",
     ],
     "export": [
         "avg export -d datasets/lab --format coco --out export/lab --prelabel",
         "avg export -d datasets/mine --format coco --out export/test --split test --json",
+        "avg export -d datasets/lab --out export/first --prelabel --select 50",
     ],
     "run-task": [
         'avg run-task "Find the bottle with the hawthorn, put it in the left bowl" -d datasets/x',

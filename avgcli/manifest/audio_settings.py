@@ -91,10 +91,11 @@ class AudioSettings(StrictModel):
         "likely bottle placed when every one was rejected (docs/task.md).",
     )
     unknown_check: bool = Field(
-        True,
+        False,
         description="Active listening puts back a bottle it would take whose clips fit none of "
         "the known contents (the model's unknown-sound threshold; docs/lab.md) and says so "
-        "(run-task and eval-offline: --unknown/--no-unknown).",
+        "(run-task and eval-offline: --unknown/--no-unknown). Off by default: on a table of "
+        "known contents it turns away a share of true targets (docs/lab.md).",
     )
 
 
