@@ -8,7 +8,8 @@ For each contents X (default: the first three of the manifest) the start model i
 (``train-audio --hold-out X``, ``best`` recipe, one network, ``--epochs``). X is then enrolled
 as ``train-audio --init-from`` does it (:mod:`avgcli.audio.enrol`: the start's weights,
 normalisation and recipe, the enrolment schedule) on the training clips of the other
-contents plus the first K training takes of X (K clips per action); validation on the other
+contents plus the first K training takes of X (K clips per action, repeated to weigh in
+like another contents' takes, as ``train-audio --init-from`` does); validation on the other
 contents' validation bottles only (the lab recorded K takes of X, no more). The reference is
 one network of the same recipe trained from scratch on every training clip
 (``models/audio-all``, trained on the first run). Both are scored on the pool (default: the
@@ -46,7 +47,7 @@ def main() -> None:
     from avgcli.audio.cache import cached_features
     from avgcli.audio.classifier import AudioClassifier
     from avgcli.audio.decision import decide
-    from avgcli.audio.enrol import check_start, start_recipe, start_weights
+    from avgcli.audio.enrol import balance, check_start, start_recipe, start_weights
     from avgcli.audio.table import load_audio
     from avgcli.audio.training import fit_ensemble, prepare_fit
     from avgcli.manifest.io import Dataset
@@ -96,6 +97,7 @@ def main() -> None:
             job = prepare_fit(units, owner, data, recipe, spec, 0,
                               np.concatenate([train_other, chosen]), val_other,
                               norm=start.norm, init=start_weights(start, data.classes))  # fmt: skip
+            job.train = balance(job.train, [xi])
             res = fit_ensemble(job)
             secs = time.perf_counter() - t0
             clf = AudioClassifier(res.model.cpu(), spec, start.norm, data.classes,

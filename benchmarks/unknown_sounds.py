@@ -8,10 +8,11 @@ For every contents (or those of ``--contents``) it trains a model without it
 reused, so the run resumes), then scores bottles of the pool (default: the data set's test
 split; a bench folder: all its clips) with the rule stored with the model: the share of the
 held-out contents' bottles called unknown, the share of the other contents' bottles called
-unknown, and the AUROC between the two. The three candidate scores of
-:mod:`avgcli.audio.unknown` are compared on the data set's *validation* split (AUROC, each
-with its threshold fitted on the validation known bottles), which is where the default was
-chosen; the pool is only measured. Averages are over the hold-outs, as the target asks.
+unknown, and the AUROC between the two. The stored score (nearness to the training clips)
+and the alternative (the clips' agreement with the decided class) are compared on the data
+set's *validation* split, where the default was chosen; the pool is only measured. A model
+trained before the bank existed gets the rule ``train-audio`` would have fitted. Averages are
+over the hold-outs, as the target asks.
 """
 
 from __future__ import annotations
@@ -37,28 +38,29 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=0.03)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    args = ap.parse_args()
+    a = ap.parse_args()
 
     import numpy as np
     import torch
 
     torch.set_num_threads(1)
-    from avgcli.audio.classifier import AudioClassifier
+    from avgcli.audio.cache import cached_features
+    from avgcli.audio.classifier import AudioClassifier, unit_embeddings
     from avgcli.audio.table import load_audio
-    from avgcli.audio.unknown import SCORES, auroc, bottle_scores, fit_rule
+    from avgcli.audio.unknown import Bank, agreement, auroc, bottle_means, fit_rule
     from avgcli.manifest.io import Dataset
-    from avgcli.pipeline.eval_audio import clip_probs_for
+    from avgcli.pipeline.eval_audio import clip_nearness_for, clip_probs_for
     from avgcli.pipeline.eval_unknown import unknown_block
     from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
 
-    ds = Dataset.open(args.dataset)
-    pool_ds = Dataset.open(args.pool) if args.pool else ds
+    ds = Dataset.open(a.dataset)
+    pool_ds = Dataset.open(a.pool) if a.pool else ds
     data = load_audio(ds)
     pool = load_audio(pool_ds)
     if pool.classes != data.classes:
         sys.exit(f"the pool's contents {pool.classes} are not the data set's {data.classes}")
-    names = args.contents.split(",") if args.contents else list(data.classes)
-    pool_clips = np.arange(len(pool)) if args.pool else np.flatnonzero(pool.splits == "test")
+    names = a.contents.split(",") if a.contents else list(data.classes)
+    pool_clips = np.arange(len(pool)) if a.pool else np.flatnonzero(pool.splits == "test")
     val_clips = np.flatnonzero(data.splits == "val")
     rows: dict[str, dict] = {}
     for name in names:
@@ -67,49 +69,61 @@ def main() -> None:
         if not (folder / "config.json").is_file():
             run_train_audio(
                 TrainAudioConfig(
-                    dataset=ds.root, recipe="best", epochs=args.epochs, members=args.members,
-                    hold_out=name, out=folder.name, unknown_rate=args.rate,
+                    dataset=ds.root, recipe="best", epochs=a.epochs, members=a.members,
+                    hold_out=name, out=folder.name, unknown_rate=a.rate,
                 )
             )  # fmt: skip
         train_s = time.perf_counter() - t0
         clf = AudioClassifier.load(folder)
-        rule = clf.unknown_rule
-        assert rule is not None and clf.info.get("held_out") == name
+        assert clf.info.get("held_out") == name
         held = data.classes.index(name)
-        # Design: every score's AUROC on the validation split (held-out bottles vs known).
-        vp = clip_probs_for(clf, ds, data, val_clips)
+        units, owner, _ = cached_features(ds.root, data.data_hash, clf.spec, data.waves)
+        if clf.unknown_rule is None or clf.unknown_rule.rate != a.rate:
+            # a model from before the bank: the same rule as train-audio fits, from its splits
+            tr = np.flatnonzero((data.splits[owner] == "train") & (data.objects[owner] != held))
+            clf.bank = Bank(unit_embeddings(clf.model, [units[i] for i in tr], clf.norm),
+                            data.actions[owner[tr]])  # fmt: skip
+            clf.info["unknown"] = {"threshold": 0.0, "actions": list(data.action_names)}
+            known_val = val_clips[data.objects[val_clips] != held]
+            near = clip_nearness_for(clf, ds, data, known_val)
+            rule = fit_rule(list(bottle_means(near, data.groups[known_val]).values()), a.rate,
+                            tuple(data.action_names))  # fmt: skip
+            clf.info["unknown"] = rule.to_json()
+        rule = clf.unknown_rule
+        assert rule is not None
+        # Design: the nearness score against the clips' agreement, on the validation split.
         vg = data.groups[val_clips]
+        v_near = bottle_means(clip_nearness_for(clf, ds, data, val_clips), vg)
+        vp = clip_probs_for(clf, ds, data, val_clips)
+        v_agree = {int(g): agreement(vp[vg == g], clf.decision) for g in np.unique(vg)}
         is_held = {int(g): int(data.objects[val_clips][vg == g][0]) == held for g in np.unique(vg)}
-        design = {}
-        for score in SCORES:
-            s = bottle_scores(vp, vg, clf.decision, score)
-            known = [v for g, v in s.items() if not is_held[g]]
-            unk = [v for g, v in s.items() if is_held[g]]
-            r = fit_rule(known, args.rate, score)
-            design[score] = {
-                "auroc": auroc(known, unk),
-                "held_out_called_unknown": float(np.mean([v < r.threshold for v in unk])),
-            }
-        # Measurement on the pool with the stored rule.
+        design = {
+            k: auroc([v for g, v in s.items() if not is_held[g]],
+                     [v for g, v in s.items() if is_held[g]])
+            for k, s in (("nearest", v_near), ("agreement", v_agree))
+        }  # fmt: skip
+        # Measurement on the pool with the rule.
         pp = clip_probs_for(clf, pool_ds, pool, pool_clips)
-        block = unknown_block(clf, rule, pp, pool_clips, pool, name)
+        pn = clip_nearness_for(clf, pool_ds, pool, pool_clips)
+        block = unknown_block(clf, rule, pp, pn, pool_clips, pool, name)
+        from avgcli.audio.decision import decide
+
         known_right = []
         for g in np.unique(pool.groups[pool_clips]):
             m = pool.groups[pool_clips] == g
             c = int(pool.objects[pool_clips][m][0])
             if c != held:
-                from avgcli.audio.decision import decide
-
                 pred = clf.classes[decide(pp[m], clf.decision)[0]]
                 known_right.append(pred == pool.classes[c])
         block["known_accuracy"] = float(np.mean(known_right))
-        block["val_design"] = design
+        block["val_design_auroc"] = design
         block["train_seconds"] = round(train_s, 1)
         rows[name] = block
         print(
             f"{name:>14}: held-out called unknown {block['held_out_called_unknown']:.3f}, "
             f"known {block['known_called_unknown']:.3f}, AUROC {block['auroc']:.3f}, "
-            f"known acc {block['known_accuracy']:.3f} ({train_s:.0f} s)",
+            f"known acc {block['known_accuracy']:.3f}; val AUROC nearest "
+            f"{design['nearest']:.3f}, agreement {design['agreement']:.3f}",
             flush=True,
         )
 
@@ -122,18 +136,19 @@ def main() -> None:
         "auroc": mean("auroc"),
         "known_accuracy": mean("known_accuracy"),
         "val_design_auroc": {
-            s: float(np.mean([r["val_design"][s]["auroc"] for r in rows.values()])) for s in SCORES
+            k: float(np.mean([r["val_design_auroc"][k] for r in rows.values()]))
+            for k in ("nearest", "agreement")
         },
         "hold_outs": len(rows),
         "pool": str(pool_ds.root),
         "pool_bottles": len(np.unique(pool.groups[pool_clips])),
-        "recipe": {"name": "best", "epochs": args.epochs, "members": args.members},
-        "rate": args.rate,
+        "recipe": {"name": "best", "epochs": a.epochs, "members": a.members},
+        "rate": a.rate,
     }
     out = {"summary": summary, "hold_outs": rows}
-    if args.out:
-        args.out.write_text(json.dumps(out, indent=2))
-    if args.json:
+    if a.out:
+        a.out.write_text(json.dumps(out, indent=2))
+    if a.json:
         print(json.dumps(out, indent=2))
     else:
         print(

@@ -43,7 +43,7 @@ def _weights(folder: str) -> dict[str, torch.Tensor]:
 
 def test_paper_recipe_learns_and_registers(tiny: Dataset) -> None:
     out = _train(tiny.root, "--recipe", "paper", "--epochs", "12", "--seed", "1")
-    assert set(out) == {"model_dir", "val_accuracy", "val_accuracy_ci", "train_seconds"}
+    assert set(out) == {"model_dir", "val_accuracy", "val_accuracy_ci", "train_seconds", "unknown"}
     assert 0.0 <= out["val_accuracy"] <= 1.0 and out["val_accuracy"] >= 2 / 3  # chance is 1/3
     low, high = out["val_accuracy_ci"]
     assert 0.0 <= low <= out["val_accuracy"] <= high <= 1.0

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
-from avgcli.audio.unknown import UnknownRule, auroc, bottle_score, fit_rule
+from avgcli.audio.unknown import Bank, UnknownRule, agreement, auroc, fit_rule, penultimate
 from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
 from avgcli.task.listen import ActiveListen
@@ -23,17 +24,24 @@ N = len(CLASSES)
 
 
 # -- the score and the threshold ------------------------------------------------------------
-def test_agreement_score_is_high_when_the_clips_agree_and_low_when_they_scatter() -> None:
+def test_nearness_is_the_cosine_to_the_nearest_training_clip_of_the_same_action() -> None:
+    z = np.eye(3)  # three training clips: two of action 0, one of action 1
+    bank = Bank(z, np.array([0, 0, 1]))
+    q = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    sim = bank.similarity(q, np.array([0, 0, 1]))
+    assert sim.tolist() == [1.0, 0.0, 1.0]  # the third clip's twin is of its own action
+    assert bank.similarity(q[:1], np.array([5])).tolist() == [-1.0]  # an action it never heard
+    back = Bank.from_tensors(bank.to_tensors())
+    assert np.allclose(back.z, z) and back.actions.tolist() == [0, 0, 1]
+    # the features are the output layer's input, unit length, one block per ensemble member
+    net = torch.nn.Sequential()
+    net.head = torch.nn.Linear(4, 2)  # type: ignore[assignment]
+    net.forward = lambda x, lengths: net.head(x * 2)  # type: ignore[method-assign]
+    zz = penultimate(net, torch.tensor([[3.0, 0.0, 4.0, 0.0]]), torch.tensor([1]))
+    assert torch.allclose(zz, torch.tensor([[0.6, 0.0, 0.8, 0.0]], dtype=torch.float64))
     agree = np.full((4, 3), 0.05)
     agree[:, 0] = 0.9
-    scatter = np.array([[0.6, 0.3, 0.1], [0.2, 0.7, 0.1], [0.5, 0.1, 0.4], [0.1, 0.2, 0.7]])
-    assert bottle_score(agree, "fusion") == pytest.approx(np.log(0.9))
-    assert bottle_score(scatter, "fusion") < bottle_score(agree, "fusion")
-    # the other rules exist for the comparison and order these two the same way
-    for score in ("fused_max", "min_clip"):
-        assert bottle_score(scatter, "fusion", score) < bottle_score(agree, "fusion", score)
-    with pytest.raises(ValueError, match="open-set score"):
-        bottle_score(agree, "fusion", "energy")
+    assert agreement(agree, "fusion") == pytest.approx(np.log(0.9))
 
 
 def test_threshold_is_the_rate_quantile_of_known_validation_bottles() -> None:
@@ -42,6 +50,7 @@ def test_threshold_is_the_rate_quantile_of_known_validation_bottles() -> None:
     assert rule.val_called_unknown == pytest.approx(0.05) and rule.n_val == 100
     assert -9.5 < rule.threshold < -9.4  # between the 5th and 6th lowest
     assert UnknownRule.from_json(json.loads(json.dumps(rule.to_json()))) == rule
+    assert fit_rule(scores, 0.05, ("yaw", "roll")).actions == ("yaw", "roll")
     # nothing to fit on: accept every bottle; rate 0: below the lowest score
     assert fit_rule([], 0.05).threshold == -np.inf
     assert fit_rule(scores, 0.0).threshold < scores.min()
@@ -72,7 +81,8 @@ def test_hold_out_trains_without_the_contents_and_eval_reports_unknown(
     d = str(tiny.root)
     _, out = _avg("train-audio", "-d", d, "--recipe", "paper", "--epochs", "8", "--json")
     full = _json(out)
-    assert full["unknown"]["score"] == "agreement" and full["unknown"]["n_val"] > 0
+    assert full["unknown"]["score"] == "nearest" and full["unknown"]["n_val"] > 0
+    assert (Path(full["model_dir"]) / "unknown.pt").is_file()
     active = Dataset.open(tiny.root).manifest.active_models["audio"]
     _, out = _avg(
         "train-audio", "-d", d, "--recipe", "paper", "--epochs", "8", "--hold-out", "rice",
@@ -127,30 +137,16 @@ def test_hold_out_of_a_model_trained_on_everything_is_refused(tiny: Dataset) -> 
 
 
 # -- the task --------------------------------------------------------------------------------
-class Stranger(FakeClassifier):
-    """Hears every clip of ``contents`` with a posterior of only 0.55 for it (the rest spread
-    over the others): the fused belief takes it, no single clip is sure, as with a filling the
-    model never learnt that resembles a known one."""
-
-    def __init__(self, contents: str) -> None:
-        super().__init__()
-        self.k = CLASSES.index(contents)
-
-    def predict_proba(self, clips: list[np.ndarray], sample_rate: int) -> np.ndarray:
-        out = super().predict_proba(clips, sample_rate)
-        for i, c in enumerate(clips):
-            if round(float(c.mean()) * 100) - 1 == self.k:
-                out[i] = 0.45 / (N - 1)
-                out[i, self.k] = 0.55
-        return out
-
-
 def test_an_unknown_sound_is_put_back_and_said_while_known_ones_are_placed() -> None:
     text = "Find the bottle with the hawthorn, put it in the green bowl."
     conf = {a: np.eye(N) * 5 + 1 for a in ACTIONS}
-    rule = UnknownRule(threshold=float(np.log(0.7)))  # known clips say 0.89, the stranger 0.55
+    def rule(clips: list[np.ndarray], actions: list[str]) -> bool:
+        """The hawthorn filling is one the model never heard."""
+        assert len(clips) == len(actions) >= 1
+        return bool(round(float(clips[0].mean()) * 100) - 1 == CLASSES.index("hawthorn"))
+
     act = ActiveListen(
-        Stranger("hawthorn"), list(ACTIONS), 16000, conf, threshold=0.97, max_actions=8,
+        FakeClassifier(), list(ACTIONS), 16000, conf, threshold=0.97, max_actions=8,
         unknown=rule,
     )  # fmt: skip
     ep, cell = _episode(["pill", "hawthorn", "oyster"], text, act)
@@ -160,10 +156,11 @@ def test_an_unknown_sound_is_put_back_and_said_while_known_ones_are_placed() -> 
     assert cell.world.get("bottle_1").in_bowl is None  # never placed, not even as fall-back
     assert ep.fallback is None
     # without the rule the same bottle is taken
-    plain = ActiveListen(Stranger("hawthorn"), list(ACTIONS), 16000, conf, threshold=0.97)
+    plain = ActiveListen(FakeClassifier(), list(ACTIONS), 16000, conf, threshold=0.97)
     ep2, _ = _episode(["pill", "hawthorn", "oyster"], text, plain)
     assert ep2.placed == ["bottle_1"] and ep2.unknown == []
     # a known holder passes the rule and is placed after the usual few actions
     ok = ActiveListen(FakeClassifier(), list(ACTIONS), 16000, conf, threshold=0.97, unknown=rule)
-    ep3, _ = _episode(["pill", "hawthorn"], text, ok)
+    ep3, _ = _episode(["oyster", "pill"], text.replace("hawthorn", "pill"), ok)
     assert ep3.placed == ["bottle_1"] and ep3.unknown == []
+    assert len(ep3.examined[1].heard.actions) < 8

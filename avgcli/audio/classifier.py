@@ -8,6 +8,7 @@ A model folder holds::
     normalisation.json  per-feature mean and std of the training frames
     metrics.json        validation (and cross-validation) accuracies, training time
     MODEL_CARD.md       what it is, what it was trained on (the audio table's hash)
+    unknown.pt          the training clips' features for the unknown-sound rule (tensors)
 
 ``predict_proba(clips, sample_rate)`` runs the model's whole chain (resample, windows, MFCC,
 deltas, gate, normalisation, network) and returns ``(n_clips, n_classes)`` probabilities;
@@ -29,7 +30,7 @@ from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
 from avgcli.audio.netconfig import ModelConfig
 from avgcli.audio.networks import build_model, config_of, pad_batch
-from avgcli.audio.unknown import UnknownRule
+from avgcli.audio.unknown import BANK, Bank, UnknownRule, penultimate
 from avgcli.errors import UsageError
 from avgcli.fsio import atomic_path, atomic_write_json, atomic_write_text
 from avgcli.weights import load_weights_into
@@ -61,6 +62,34 @@ def unit_probabilities(
     return out
 
 
+def unit_embeddings(
+    model: torch.nn.Module,
+    units: list[np.ndarray],
+    norm: Normaliser,
+    device: torch.device | str = "cpu",
+    batch_size: int = 128,
+) -> np.ndarray:
+    """Penultimate features ``(n_units, D)``, unit length (see ``unknown.penultimate``)."""
+    model.eval()
+    out: np.ndarray | None = None
+    order = np.argsort([len(u) for u in units], kind="stable")
+    for s in range(0, len(order), batch_size):
+        idx = order[s : s + batch_size]
+        x, lengths = pad_batch([norm(units[i]) for i in idx])
+        z = penultimate(model, x.to(device), lengths).cpu().numpy()
+        if out is None:
+            out = np.zeros((len(units), z.shape[1]))
+        out[idx] = z
+    return out if out is not None else np.zeros((0, 0))
+
+
+def per_clip_mean(values: np.ndarray, owner: np.ndarray, n_clips: int) -> np.ndarray:
+    """The mean of unit values ``(n_units,)`` per clip (``owner[i]`` = clip of unit i)."""
+    total = np.bincount(owner, weights=values, minlength=n_clips)
+    count = np.bincount(owner, minlength=n_clips)
+    return total / np.maximum(count, 1)
+
+
 def clip_probabilities(
     unit_probs: np.ndarray, owner: np.ndarray, n_clips: int, method: str
 ) -> np.ndarray:
@@ -86,6 +115,7 @@ class AudioClassifier:
     classes: list[str]
     decision: str = "vote"
     info: dict[str, Any] = field(default_factory=dict)
+    bank: Bank | None = None  # training clips' features for the unknown-sound rule
     #: Posteriors of clips seen before, by a hash of their samples (the model is fixed and in
     #: eval mode, so a clip's answer never changes). Table III's replay driver draws the same
     #: held-out clips again and again; this made it several times faster.
@@ -124,7 +154,32 @@ class AudioClassifier:
     def unknown_rule(self) -> UnknownRule | None:
         """The unknown-sound rule stored with the model (None: a model from before it)."""
         d = self.info.get("unknown")
-        return UnknownRule.from_json(d) if isinstance(d, dict) else None
+        return UnknownRule.from_json(d) if isinstance(d, dict) and self.bank is not None else None
+
+    def unit_nearness(self, units: list[np.ndarray], actions: np.ndarray) -> np.ndarray:
+        """Per feature unit ``(n,)``: similarity to the nearest training clip of its action
+        (``actions (n,)``: indices into the rule's actions)."""
+        assert self.bank is not None
+        return self.bank.similarity(unit_embeddings(self.model, units, self.norm), actions)
+
+    def nearness(self, clips: list[np.ndarray], actions: list[str], sample_rate: int) -> np.ndarray:
+        """Per clip ``(n,)``: the unknown-sound score of mono clips heard by ``actions``."""
+        rule = self.unknown_rule
+        if rule is None or not clips:
+            return np.zeros(len(clips))
+        waves = [np.asarray(c, dtype=np.float32).reshape(-1) for c in clips]
+        if sample_rate != self.spec.sample_rate:
+            from avgcli.audio.importer import resample
+
+            waves = [resample(w, sample_rate, self.spec.sample_rate) for w in waves]
+        units, owner = FeatureExtractor(self.spec).clips(waves)
+        act = np.array([rule.actions.index(a) if a in rule.actions else -1 for a in actions])
+        return per_clip_mean(self.unit_nearness(units, act[owner]), owner, len(clips))
+
+    def sounds_unknown(self, clips: list[np.ndarray], actions: list[str], sample_rate: int) -> bool:
+        """Whether the clips of one bottle fit none of the known contents (False without a rule)."""
+        rule = self.unknown_rule
+        return rule is not None and rule.is_unknown(self.nearness(clips, actions, sample_rate))
 
     # -- files -------------------------------------------------------------------------------
     def save(self, folder: Path, metrics: dict[str, Any], card: str) -> None:
@@ -134,6 +189,9 @@ class AudioClassifier:
         atomic_write_json(folder / NORMALISATION, self.norm.to_json())
         atomic_write_json(folder / METRICS, metrics)
         atomic_write_text(folder / CARD, card)
+        if self.bank is not None:
+            with atomic_path(folder / BANK) as tmp:
+                torch.save(self.bank.to_tensors(), tmp)
         atomic_write_json(  # last: a folder with config.json is a finished model
             folder / CONFIG,
             {
@@ -166,7 +224,12 @@ class AudioClassifier:
                 f"model folder {folder} is damaged ({type(e).__name__}: {e})"
             ) from None
         model.eval()
+        bank = None
+        if (folder / BANK).is_file():
+            from avgcli.weights import load_torch_file
+
+            bank = Bank.from_tensors(load_torch_file(folder / BANK))
         info = {
             k: v for k, v in cfg.items() if k not in ("classes", "decision", "model", "features")
         }
-        return cls(model, spec, norm, list(cfg["classes"]), str(cfg["decision"]), info)
+        return cls(model, spec, norm, list(cfg["classes"]), str(cfg["decision"]), info, bank=bank)

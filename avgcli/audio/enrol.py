@@ -5,7 +5,8 @@ takes (``avg record --object NAME --new-object``). Training starts from the mode
 and its normalisation, with its recipe and feature settings, for :data:`ENROL` epochs at a
 lower peak rate. A known contents keeps its output row; a new one gets a zero row and the
 mean of the known biases (its logit starts at the average of the others), so before the first
-step the known contents are told apart exactly as before.
+step the known contents are told apart exactly as before. The new contents' few training
+units are repeated until it weighs in like a known one (:func:`balance`).
 
 The start model must fit the data set: the same feature settings (sample rate, mel bands,
 windows, gate), and every contents it knows still listed; otherwise one line says what
@@ -18,11 +19,13 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from avgcli.audio.classifier import AudioClassifier
 from avgcli.audio.frontend import FeatureSpec
 from avgcli.audio.recipes import Recipe
+from avgcli.audio.training import Units
 from avgcli.errors import UsageError
 
 #: Enrolment schedule: epochs, and the peak learning rate as a share of the recipe's.
@@ -82,6 +85,27 @@ def check_start(
             f"--init-from {folder}: it knows {gone}, which the data set no longer lists; "
             "start from a model of this data set's contents"
         )
+
+
+def balance(train: Units, new: list[int]) -> Units:
+    """The training units with those of the new classes ``new`` repeated until each new class
+    has about as many units as the known classes have on average (a few takes among many
+    would otherwise barely move the new output row)."""
+    counts = np.bincount(train.labels)
+    known = [c for c in range(len(counts)) if c not in new and counts[c] > 0]
+    if not known or not new:
+        return train
+    target = float(np.mean(counts[known]))
+    feats, owner, labels = list(train.feats), [train.owner], [train.labels]
+    for c in new:
+        idx = np.flatnonzero(train.labels == c)
+        if len(idx) == 0:
+            continue
+        extra = np.resize(idx, max(0, round(target) - len(idx)))
+        feats += [train.feats[i] for i in extra]
+        owner.append(train.owner[extra])
+        labels.append(train.labels[extra])
+    return Units(feats, np.concatenate(owner), np.concatenate(labels))
 
 
 def start_weights(start: AudioClassifier, classes: list[str]) -> list[dict[str, torch.Tensor]]:

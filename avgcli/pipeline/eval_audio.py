@@ -68,6 +68,24 @@ def clip_probs_for(
     return clip_probabilities(probs_u, owner_local, len(clips), clf.decision)
 
 
+def clip_nearness_for(
+    clf: AudioClassifier, ds: Dataset, data: AudioData, clips: np.ndarray
+) -> np.ndarray:
+    """``(len(clips),)`` unknown-sound scores of table clips (:mod:`avgcli.audio.unknown`)."""
+    from avgcli.audio.classifier import per_clip_mean
+
+    rule = clf.unknown_rule
+    assert rule is not None
+    units, owner, _ = cached_features(ds.root, data.data_hash, clf.spec, data.waves)
+    keep = np.flatnonzero(np.isin(owner, clips))
+    names = [data.action_names[int(a)] for a in data.actions[owner[keep]]]
+    act = np.array([rule.actions.index(a) if a in rule.actions else -1 for a in names])
+    near = clf.unit_nearness([units[i] for i in keep], act)
+    local = {c: i for i, c in enumerate(clips.tolist())}
+    owner_local = np.array([local[o] for o in owner[keep].tolist()], dtype=np.int64)
+    return per_clip_mean(near, owner_local, len(clips))
+
+
 def table1(probs: np.ndarray, clips: np.ndarray, data: AudioData, method: str) -> dict[str, Any]:
     """Table I from clip probabilities ``(len(clips), n_classes)`` of the clips ``clips``.
 
@@ -256,7 +274,8 @@ def evaluate_model(
         ok = local[clips] >= 0
         t = table1(probs[ok], local[clips][ok], known, method or clf.decision)
     if rule is not None:
-        t["unknown"] = unknown_block(clf, rule, probs, clips, data, hold_out)
+        near = clip_nearness_for(clf, ds, data, clips)
+        t["unknown"] = unknown_block(clf, rule, probs, near, clips, data, hold_out)
     t["model"] = str(folder)
     t["trained_on"] = clf.info.get("data_sha256")
     return clf, t

@@ -21,7 +21,7 @@ import numpy as np
 from avgcli.audio.classifier import AudioClassifier
 from avgcli.audio.decision import decide
 from avgcli.audio.table import AudioData
-from avgcli.audio.unknown import UnknownRule, auroc, bottle_score
+from avgcli.audio.unknown import UnknownRule, auroc
 from avgcli.errors import UsageError
 from avgcli.report import markdown_table
 from avgcli.stats import fmt, wilson
@@ -59,12 +59,14 @@ def unknown_block(
     clf: AudioClassifier,
     rule: UnknownRule,
     probs: np.ndarray,
+    near: np.ndarray,
     clips: np.ndarray,
     data: AudioData,
     held_out: str | None,
 ) -> dict[str, Any]:
-    """The ``"unknown"`` figures of clip posteriors ``probs (len(clips), n_model_classes)``
-    of the table clips ``clips`` (``data`` is the whole table, every contents)."""
+    """The ``"unknown"`` figures of the table clips ``clips`` from their posteriors
+    ``probs (len(clips), n_model_classes)`` and unknown-sound scores ``near (len(clips),)``
+    (``data`` is the whole table, every contents)."""
     groups = data.groups[clips]
     truth = data.objects[clips]
     held = data.classes.index(held_out) if held_out is not None else -1
@@ -73,7 +75,7 @@ def unknown_block(
     named: dict[str, int] = {}
     for g in np.unique(groups):
         rows = groups == g
-        s = bottle_score(probs[rows], clf.decision, rule.score)
+        s = float(np.mean(near[rows]))
         if int(truth[rows][0]) == held:
             unknown_s.append(s)
             if s >= rule.threshold:

@@ -162,11 +162,17 @@ def active_listener(
         temperature=view.temperature() if calibrate else 1.0,
         max_actions=m.audio.active_max_actions if st.max_actions is None else st.max_actions,
         scene_rules=m.audio.active_scene_rules if st.scene_rules is None else st.scene_rules,
-        unknown=clf.unknown_rule
+        unknown=_unknown_check(clf, m.audio.sample_rate)
         if (m.audio.unknown_check if st.unknown is None else st.unknown)
         else None,
-        method=clf.decision,
     )
+
+
+def _unknown_check(clf: Any, sample_rate: int) -> Any:
+    """The model's unknown-sound test for the listening (None: a model without a rule)."""
+    if getattr(clf, "unknown_rule", None) is None:
+        return None
+    return lambda clips, actions: clf.sounds_unknown(clips, actions, sample_rate)
 
 
 def build_listener(

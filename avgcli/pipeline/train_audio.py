@@ -52,7 +52,7 @@ from avgcli.audio.training import (
     prepare_fit,
     select_units,
 )
-from avgcli.audio.unknown import DEFAULT_RATE, UnknownRule, bottle_scores, fit_rule
+from avgcli.audio.unknown import DEFAULT_RATE, Bank, UnknownRule, bottle_means, fit_rule
 from avgcli.errors import UsageError, on_disk_full
 from avgcli.manifest.io import Dataset, check_writable
 from avgcli.manifest.schema import ModelEntry
@@ -205,10 +205,15 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
             norm=start.norm if start is not None else None,
             init=init,
         )
+        if start is not None:  # the few takes of a new contents weigh in like the others'
+            from avgcli.audio.enrol import balance
+
+            new = [i for i, c in enumerate(data.classes) if c not in start.classes]
+            job.train = balance(job.train, new)
         train_u = job.train
         norm = job.norm
         res = fit_ensemble(job)
-        rule = unknown_rule(res.model, job, cfg.unknown_rate, device)
+        rule, bank = unknown_rule(res.model, job, cfg.unknown_rate, device)
         train_seconds = time.perf_counter() - t0
         metrics.update(
             {
@@ -227,6 +232,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
                 norm,
                 data.classes,
                 recipe.decision,
+                bank=bank,
                 info={
                     "recipe": recipe.to_json(),
                     "seed": seed,
@@ -286,17 +292,24 @@ def hold_out(
 
 def unknown_rule(
     model: torch.nn.Module, job: FitJob, rate: float, device: torch.device
-) -> UnknownRule:
-    """The unknown-sound rule fitted on the job's validation bottles (all of known contents)."""
-    from avgcli.audio.classifier import clip_probabilities, unit_probabilities
+) -> tuple[UnknownRule, Bank]:
+    """The unknown-sound rule (:mod:`avgcli.audio.unknown`): the bank of the training units'
+    features, and the threshold fitted on the validation bottles (all of known contents)."""
+    from avgcli.audio.classifier import per_clip_mean, unit_embeddings
 
-    probs_u = unit_probabilities(model, job.val.feats, job.norm, device)
+    data = job.data
+    bank = Bank(
+        unit_embeddings(model, job.train.feats, job.norm, device),
+        data.actions[job.train.owner],
+    )
+    near = bank.similarity(
+        unit_embeddings(model, job.val.feats, job.norm, device), data.actions[job.val.owner]
+    )
     local = {c: i for i, c in enumerate(job.val_clips.tolist())}
     owner_local = np.array([local[o] for o in job.val.owner.tolist()], dtype=np.int64)
-    method = job.recipe.decision
-    probs = clip_probabilities(probs_u, owner_local, len(job.val_clips), method)
-    scores = bottle_scores(probs, job.data.groups[job.val_clips], method)
-    return fit_rule(list(scores.values()), rate)
+    clip_scores = per_clip_mean(near, owner_local, len(job.val_clips))
+    scores = bottle_means(clip_scores, data.groups[job.val_clips])
+    return fit_rule(list(scores.values()), rate, tuple(data.action_names)), bank
 
 
 def _cross_validate(

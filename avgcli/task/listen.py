@@ -37,9 +37,9 @@ from typing import Protocol
 
 import numpy as np
 
-from avgcli.audio.unknown import UnknownRule
-
 PerformFn = Callable[[str], np.ndarray]  # action name -> mono float32 samples
+#: (clips of one bottle, the actions that made them) -> do they fit none of the known contents?
+UnknownCheck = Callable[[list[np.ndarray], list[str]], bool]
 
 
 class ClipClassifier(Protocol):
@@ -180,8 +180,7 @@ class ActiveListen:
         temperature: float = 1.0,
         max_actions: int | None = None,
         scene_rules: bool = True,
-        unknown: UnknownRule | None = None,
-        method: str = "fusion",
+        unknown: UnknownCheck | None = None,
     ) -> None:
         missing = [a for a in actions if a not in confusions]
         if missing:
@@ -207,11 +206,7 @@ class ActiveListen:
         #: the task logic may use what the instruction implies about the table (episode.py)
         self.scene_rules = scene_rules
         #: a bottle about to be taken whose clips fit no known contents is called unknown
-        self.unknown, self.method = unknown, method
-
-    def sounds_unknown(self, posts: list[list[float]]) -> bool:
-        """Whether the raw clip posteriors heard so far fit none of the known contents."""
-        return self.unknown is not None and self.unknown.is_unknown(np.asarray(posts), self.method)
+        self.unknown = unknown
 
     def expected_gain(self, belief: np.ndarray, action: str, t: int) -> float:
         c = self.confusions[action]
@@ -240,6 +235,11 @@ class ActiveListen:
             belief[t] = prior_target
         p0 = float(belief[t])
         done: list[str] = []
+        heard: list[np.ndarray] = []
+
+        def doubtful() -> bool:  # only asked of a bottle about to be taken
+            return self.unknown is not None and self.unknown(heard, done)
+
         posts: list[list[float]] = []
         beliefs: list[list[float]] = []
         eigs: list[dict[str, float]] = []
@@ -248,7 +248,9 @@ class ActiveListen:
             gains = [self.expected_gain(belief, a, t) for a in left]
             eigs.append({a: round(g, 5) for a, g in zip(left, gains, strict=True)})
             action = left[int(np.argmax(gains))]
-            post = self.classifier.predict_proba([perform(action)], self.sr)[0]
+            clip = perform(action)
+            post = self.classifier.predict_proba([clip], self.sr)[0]
+            heard.append(clip)
             done.append(action)
             posts.append(post.round(4).tolist())
             if self.update == "posterior":
@@ -261,7 +263,7 @@ class ActiveListen:
             beliefs.append(belief.round(4).tolist())
             if belief[t] <= 1 - self.threshold:
                 break
-            if belief[t] >= self.threshold and not self.sounds_unknown(posts):
+            if belief[t] >= self.threshold and not doubtful():
                 break  # sure it is the target; a doubtful sound listens on while budget lasts
         # The answer is the belief's arg-max, as the paper's rule decides: after an early stop
         # it agrees with the threshold (P(target) >= thr > 0.5, or <= 1 - thr < 1 / n), and
@@ -269,7 +271,7 @@ class ActiveListen:
         # turned away true targets that fusion would have taken (12 classes: the arg-max
         # can sit well below 0.5).
         decided = self.classifier.classes[int(np.argmax(belief))]
-        if decided == target and self.sounds_unknown(posts):
+        if decided == target and doubtful():
             return Heard(
                 "unknown", False, done, posts, float(belief[t]), p0, beliefs, eigs, unknown=True
             )
