@@ -79,6 +79,10 @@ def main() -> None:
     rows: dict[str, dict] = {}
     for x in names:
         start_dir = ds.root / "models" / f"audio-unknown-{x}"
+        if not (start_dir / "config.json").is_file():  # as benchmarks/unknown_sounds.py trains it
+            run_train_audio(TrainAudioConfig(
+                dataset=ds.root, recipe="best", epochs=a.epochs, members=1, hold_out=x,
+                out=start_dir.name))  # fmt: skip
         start = AudioClassifier.load(start_dir)
         start_acc = accuracy(start)
         recipe = start_recipe(start, None)
@@ -123,6 +127,15 @@ def main() -> None:
             },
             "start_others": float(np.mean([start_acc[c] for c in others])),
         }
+    print("| contents | takes per action | enrolled | full training | others, enrolled | "
+          "others, full training | others, before | seconds |")
+    print("|---|---|---|---|---|---|---|---|")
+    for x, r in rows.items():
+        for k, e in r["by_takes"].items():
+            print(f"| {x} | {k} | {100 * e['enrolled']:.1f} | "
+                  f"{100 * r['full_training']['enrolled']:.1f} | {100 * e['others']:.1f} | "
+                  f"{100 * r['full_training']['others']:.1f} | {100 * r['start_others']:.1f} | "
+                  f"{e['seconds']} |")  # fmt: skip
     out = {"pool": str(pool_ds.root), "pool_bottles": len(np.unique(pool.groups[pool_clips])),
            "rows": rows}  # fmt: skip
     if a.out:

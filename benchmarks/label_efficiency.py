@@ -1,7 +1,7 @@
 """How many labelled pictures of its own table does a lab need? The label-efficiency curve.
 
     .venv/bin/python benchmarks/label_efficiency.py -d DATASET --work DIR
-        [--ns 0,5,10,25,50,100] [--test-seed 63] [--test-scale 2] [--no-scratch]
+        [--ns 0,5,10,25,50,100] [--test-seed 63] [--test-scale 2] [--no-scratch | --scratch-ns N,..]
         [--freeze none|backbone] [--lr X] [--steps S] [--select K] [--json] [--out F]
 
 The lab's situation played on the simulator. The start model is DATASET's active grounding
@@ -130,6 +130,21 @@ def score(test: Any, folder: Path) -> dict[str, Any]:
     return {"tra": g["tra"], "tra_ci": g.get("tra_ci"), "tra_all": g["tra_all"]}
 
 
+def markdown(rows: dict[str, Any]) -> str:
+    """The curve as a table: TRA per scene type (%), the mean, minutes of training."""
+    lines = ["| labelled scenes per type | start | " + " | ".join(f"type {t}" for t in TYPES)
+             + " | mean | minutes |", "|---|---|" + "---|" * (len(TYPES) + 2)]  # fmt: skip
+    for n, row in rows.items():
+        for how, r in row.items():
+            tra = [r["tra"].get(str(t)) for t in TYPES]
+            cells = ["–" if v is None else f"{100 * v:.1f}" for v in tra]
+            vals = [v for v in tra if v is not None]
+            mean = f"{100 * sum(vals) / len(vals):.1f}" if vals else "–"
+            lines.append(f"| {n} | {how} | " + " | ".join(cells)
+                         + f" | {mean} | {r.get('minutes', '–')} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-d", "--dataset", type=Path, required=True)
@@ -138,6 +153,7 @@ def main() -> None:
     ap.add_argument("--test-seed", type=int, default=63)
     ap.add_argument("--test-scale", type=int, default=2)
     ap.add_argument("--no-scratch", action="store_true")
+    ap.add_argument("--scratch-ns", default=None, help="train from scratch at these N only")
     ap.add_argument("--freeze", default=None)
     ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--steps", type=int, default=None)
@@ -168,7 +184,7 @@ def main() -> None:
         row: dict[str, Any] = {}
         folder, secs = train(ds, "ft", start, a)
         row["finetune"] = score(test, folder) | {"minutes": round(secs / 60, 2)}
-        if not a.no_scratch:
+        if not a.no_scratch and (a.scratch_ns is None or str(n) in a.scratch_ns.split(",")):
             folder, secs = train(ds, "scratch", None, a)
             row["scratch"] = score(test, folder) | {"minutes": round(secs / 60, 2)}
         rows[str(n)] = row
@@ -188,6 +204,7 @@ def main() -> None:
         }
         print(f"select {k}: " + json.dumps({q: v["tra"] for q, v in rows[f"select-{k}"].items()}))
     out = {"start_model": str(start), "test_set": str(test.root), "rows": rows}
+    print(markdown(rows))
     if a.out:
         a.out.write_text(json.dumps(out, indent=2))
     if a.json:

@@ -1,7 +1,7 @@
 """Does the audio model say "I don't know" to a contents it never heard? All 12 hold-outs.
 
     .venv/bin/python benchmarks/unknown_sounds.py -d DATASET [--pool DATASET/bench-seedS]
-        [--contents a,b,...] [--epochs 30] [--members 1] [--rate 0.03] [--json] [--out F]
+        [--contents a,b,...] [--epochs 30] [--members 1] [--rate 0.05] [--json] [--out F]
 
 For every contents (or those of ``--contents``) it trains a model without it
 (``avg train-audio --hold-out NAME``, into ``models/audio-unknown-NAME``; a finished one is
@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--contents", default=None, help="comma-separated (default: all)")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--members", type=int, default=1)
-    ap.add_argument("--rate", type=float, default=0.03)
+    ap.add_argument("--rate", type=float, default=0.05)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     a = ap.parse_args()
@@ -146,6 +146,18 @@ def main() -> None:
         "rate": a.rate,
     }
     out = {"summary": summary, "hold_outs": rows}
+    print("| held out | held-out bottles called unknown | known called unknown | AUROC | "
+          "val AUROC nearest | val AUROC agreement |")
+    print("|---|---|---|---|---|---|")
+    for name, r in rows.items():
+        print(f"| {name} | {100 * r['held_out_called_unknown']:.1f} | "
+              f"{100 * r['known_called_unknown']:.1f} | {r['auroc']:.3f} | "
+              f"{r['val_design_auroc']['nearest']:.3f} | "
+              f"{r['val_design_auroc']['agreement']:.3f} |")
+    print(f"| **mean of {len(rows)}** | {100 * summary['held_out_called_unknown']:.1f} | "
+          f"{100 * summary['known_called_unknown']:.1f} | {summary['auroc']:.3f} | "
+          f"{summary['val_design_auroc']['nearest']:.3f} | "
+          f"{summary['val_design_auroc']['agreement']:.3f} |")  # fmt: skip
     if a.out:
         a.out.write_text(json.dumps(out, indent=2))
     if a.json:

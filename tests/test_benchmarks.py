@@ -29,6 +29,10 @@ SCRIPTS: dict[str, list[str]] = {
     "coco_ap_agreement.py": ["-d", "{gds}"],
     "cost_growth.py": ["--work", "{tmp}/growth", "--scales", "1", "--tiny", "--json"],
     "coco_round_trip.py": ["-d", "{gds}", "--work", "{tmp}/round-trip"],
+    "enrol_contents.py": ["-d", "{sds}", "--contents", "hawthorn", "--takes", "1",
+                          "--epochs", "1"],
+    "label_efficiency.py": ["-d", "{sds}", "--work", "{tmp}/le", "--ns", "0,1", "--steps", "2",
+                            "--scratch-ns", "1", "--test-scale", "1", "--test-seed", "5"],
     "audio_recipes.py": ["--dataset", "{ds}", "--variant", "paper", "--seeds", "0", "--tiny"],
     "grounding.py": ["--tiny", "--json"],
     "grounding_misses.py": ["-d", "{gds}"],
@@ -40,6 +44,7 @@ SCRIPTS: dict[str, list[str]] = {
     "sim_spectrograms.py": ["--out", "{tmp}/sim_spectrograms.png"],
     "text_blind.py": ["-d", "{gds}"],
     "train_cost.py": ["--tiny", "--json"],
+    "unknown_sounds.py": ["-d", "{sds}", "--contents", "hawthorn", "--epochs", "1"],
 }
 
 

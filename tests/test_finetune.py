@@ -122,7 +122,7 @@ def test_init_from_starts_from_the_given_weights(toy: Dataset, start: Path, tmp_
     assert info["init_from"] == str(start.resolve()) and info["lr"] == 0.0
     # the default: the few-example schedule, counted in steps
     info = json.loads((ds / "models" / "ft0" / "train.json").read_text())["settings"]
-    assert info["lr"] == 5e-4 and info["init_from"] == str(start.resolve())
+    assert info["lr"] == 1e-3 and info["init_from"] == str(start.resolve())
 
 
 @pytest.mark.parametrize(

@@ -18,7 +18,7 @@ demo's validation split over eight hold-outs, mean AUROC 0.88, against 0.54 for 
 agreement with the decided class and 0.67 for 20 neighbours; docs/lab.md.)
 
 The threshold ``τ`` is the ``rate`` quantile of the known validation bottles' scores (default
-3 %), stored with the model in ``config.json`` under ``"unknown"``; the bank is
+5 %), stored with the model in ``config.json`` under ``"unknown"``; the bank is
 ``unknown.pt`` (tensors only). A bottle is unknown when ``s < τ``.
 """
 
@@ -34,7 +34,7 @@ from avgcli.audio.decision import decide
 
 _EPS = 1e-12
 #: The share of known validation bottles the fitted threshold calls unknown.
-DEFAULT_RATE = 0.03
+DEFAULT_RATE = 0.05
 BANK = "unknown.pt"
 
 

@@ -67,7 +67,7 @@ def command(
             help="The unknown-sound threshold calls this share of known validation bottles "
             "unknown.",
         ),
-    ] = 0.03,
+    ] = 0.05,
     init_from: Annotated[
         str | None,
         typer.Option(

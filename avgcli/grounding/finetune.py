@@ -31,7 +31,7 @@ from avgcli.grounding.model import GroundingConfig
 from avgcli.grounding.vocab import Vocab
 
 #: The fine-tuning schedule: optimiser steps, learning rate, warm-up steps, and what is frozen.
-FINETUNE: dict[str, Any] = {"steps": 120, "lr": 5e-4, "warmup_steps": 10, "freeze": "none"}
+FINETUNE: dict[str, Any] = {"steps": 400, "lr": 1e-3, "warmup_steps": 10, "freeze": "none"}
 FREEZE = ("none", "backbone")
 
 #: Parameters whose input dimension is the vocabulary (the GRU's one-hot input) ...
