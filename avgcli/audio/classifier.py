@@ -43,6 +43,27 @@ CARD = "MODEL_CARD.md"
 
 
 @torch.no_grad()
+def _over_units(
+    fn: Any,
+    units: list[np.ndarray],
+    norm: Normaliser,
+    device: torch.device | str,
+    batch_size: int,
+) -> np.ndarray:
+    """``fn(x, lengths) -> (batch, k)`` over feature units in batches of similar lengths,
+    returned in the units' order as ``(n_units, k)`` float64 (``(0, 0)`` for no units)."""
+    out: np.ndarray | None = None
+    order = np.argsort([len(u) for u in units], kind="stable")
+    for s in range(0, len(order), batch_size):
+        idx = order[s : s + batch_size]
+        x, lengths = pad_batch([norm(units[i]) for i in idx])
+        y = fn(x.to(device), lengths).double().cpu().numpy()
+        if out is None:
+            out = np.zeros((len(units), y.shape[1]))
+        out[idx] = y
+    return out if out is not None else np.zeros((0, 0))
+
+
 def unit_probabilities(
     model: torch.nn.Module,
     units: list[np.ndarray],
@@ -52,14 +73,11 @@ def unit_probabilities(
 ) -> np.ndarray:
     """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``."""
     model.eval()
-    out = np.zeros((len(units), config_of(model).n_classes), dtype=np.float64)
-    order = np.argsort([len(u) for u in units], kind="stable")
-    for s in range(0, len(order), batch_size):
-        idx = order[s : s + batch_size]
-        x, lengths = pad_batch([norm(units[i]) for i in idx])
-        logits = model(x.to(device), lengths)
-        out[idx] = torch.softmax(logits.double(), dim=1).cpu().numpy()
-    return out
+    if not units:
+        return np.zeros((0, config_of(model).n_classes))
+    return _over_units(
+        lambda x, n: torch.softmax(model(x, n).double(), dim=1), units, norm, device, batch_size
+    )
 
 
 def unit_embeddings(
@@ -71,16 +89,7 @@ def unit_embeddings(
 ) -> np.ndarray:
     """Penultimate features ``(n_units, D)``, unit length (see ``unknown.penultimate``)."""
     model.eval()
-    out: np.ndarray | None = None
-    order = np.argsort([len(u) for u in units], kind="stable")
-    for s in range(0, len(order), batch_size):
-        idx = order[s : s + batch_size]
-        x, lengths = pad_batch([norm(units[i]) for i in idx])
-        z = penultimate(model, x.to(device), lengths).cpu().numpy()
-        if out is None:
-            out = np.zeros((len(units), z.shape[1]))
-        out[idx] = z
-    return out if out is not None else np.zeros((0, 0))
+    return _over_units(lambda x, n: penultimate(model, x, n), units, norm, device, batch_size)
 
 
 def per_clip_mean(values: np.ndarray, owner: np.ndarray, n_clips: int) -> np.ndarray:
