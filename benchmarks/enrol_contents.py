@@ -102,6 +102,7 @@ def main() -> None:
                               np.concatenate([train_other, chosen]), val_other,
                               norm=start.norm, init=start_weights(start, data.classes))  # fmt: skip
             job.train = balance(job.train, [xi])
+            job.keep_last = True  # as train-audio --init-from does
             res = fit_ensemble(job)
             secs = time.perf_counter() - t0
             clf = AudioClassifier(res.model.cpu(), spec, start.norm, data.classes,

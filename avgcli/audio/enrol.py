@@ -6,7 +6,9 @@ and its normalisation, with its recipe and feature settings, for :data:`ENROL` e
 lower peak rate. A known contents keeps its output row; a new one gets a zero row and the
 mean of the known biases (its logit starts at the average of the others), so before the first
 step the known contents are told apart exactly as before. The new contents' few training
-units are repeated until it weighs in like a known one (:func:`balance`).
+units are repeated until it weighs in like a known one (:func:`balance`), and the last epoch
+is kept (the validation split may hold none of the new contents, and its best epoch for the
+known ones was often one that had not learnt the new one yet: 0 of 40 bottles enrolled).
 
 The start model must fit the data set: the same feature settings (sample rate, mel bands,
 windows, gate), and every contents it knows still listed; otherwise one line says what

@@ -154,6 +154,9 @@ class FitJob:
     label: str = ""
     #: start weights, one state dict per ensemble member (``train-audio --init-from``)
     init: list[dict[str, torch.Tensor]] | None = None
+    #: keep the last epoch, not the best validation one (enrolment: the validation split may
+    #: hold none of the new contents, so its best epoch can be one that has not learnt it)
+    keep_last: bool = False
 
 
 def prepare_fit(
@@ -350,7 +353,10 @@ def fit(job: FitJob) -> FitResult:
                     tmp,
                 )
         dist_utils.barrier(info)
-    model.load_state_dict(best_state)
+    if job.keep_last and history:
+        best_epoch, best_val = epoch, float(history[-1]["val_accuracy"])
+    else:
+        model.load_state_dict(best_state)
     model.eval()
     return FitResult(model, best_epoch, epoch + 1, best_val, history)
 

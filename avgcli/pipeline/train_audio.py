@@ -210,6 +210,7 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
 
             new = [i for i, c in enumerate(data.classes) if c not in start.classes]
             job.train = balance(job.train, new)
+            job.keep_last = True
         train_u = job.train
         norm = job.norm
         res = fit_ensemble(job)
