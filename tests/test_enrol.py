@@ -58,6 +58,11 @@ def test_record_new_object_appends_the_contents_and_leaves_the_others(paper_ds: 
     assert {k: v for k, v in after.items() if k in before} == before  # the others untouched
     now = {rec.id: rec.model_dump() for rec in m.recordings}
     assert all(now[o["id"]] == o for o in old)  # every earlier recording as it was
+    # a contents the driver cannot make: the fault is reported and the manifest keeps no trace
+    r = runner.invoke(app, ["record", "-d", root, "-o", "black_beans", "--new-object",
+                            "--takes", "1"])  # fmt: skip
+    assert r.exit_code == 1 and "cannot simulate contents 'black_beans'" in r.output
+    assert Dataset.open(root).manifest.content_names == m.content_names
 
 
 @pytest.mark.parametrize(

@@ -287,6 +287,7 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     m = ds.manifest
     fill = cfg.fill or (m.protocol.fill.low, m.protocol.fill.high)
     _check_fill(fill)
+    added: list[str] = []  # contents this run put into the manifest (--new-object)
     if cfg.new_object and cfg.objects and cfg.scene is None:
         from avgcli.pipeline.enrol import add_contents, check_new, normalise
 
@@ -297,6 +298,7 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
             with ds.transaction() as mm:
                 add_contents(mm, new)
             m = Dataset.open(cfg.dataset).manifest
+            added = new
     elif cfg.new_object:
         raise UsageError("--new-object adds the contents of --object to the manifest; add --object")
     jobs = plan_scenes(cfg, m) if cfg.scene is not None else plan_audio(cfg, m)
@@ -347,8 +349,10 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
                 p.unlink()
         remove_stale_temps(raw, STALE_TEMP_S)
         try:
-            with ds.transaction():  # under the lock: another record may be indexing too
+            with ds.transaction() as mt:  # under the lock: another record may be indexing too
                 reindex(ds)
+                if added:  # a new contents nothing could be recorded of is taken out again
+                    _drop_unrecorded(mt, added)
         except DiskFullError as e:  # no room for the manifest: a re-run re-indexes the disk
             disk_full = disk_full or e
         finally:
@@ -357,6 +361,14 @@ def run_record(cfg: RecordConfig, progress: Progress | None = None) -> RecordRes
     if disk_full is not None:
         raise _disk_full(disk_full, raw, jobs, result)
     return result
+
+
+def _drop_unrecorded(m: Manifest, added: list[str]) -> None:
+    """Remove the contents of ``added`` that no recording holds (they are the last ids)."""
+    held = {r.object for r in m.recordings if r.kind == "audio"}
+    gone = [n for n in added if n not in held]
+    if gone:
+        m.contents = [c for c in m.contents if c.name not in gone]
 
 
 def _disk_full(
