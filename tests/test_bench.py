@@ -95,7 +95,7 @@ def test_eval_offline_compare_pairs_the_systems(
     monkeypatch.setattr(ReplayDriver, "use_scene", spy_use)
     monkeypatch.setattr(ReplayDriver, "perform", spy_perform)
     out = avg(
-        "eval-offline", "-d", str(both), "--compare", "--limit", "12",
+        "eval-offline", "-d", str(both), "--compare", "--limit", "12", "--device", "auto",
         "--report", str(tmp_path / "rep"),
     )
     assert len(runs) == 2 * out["table3_compare"]["paired"]["instructions"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 import torch
 
@@ -26,3 +28,71 @@ def test_named_devices_and_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert device_for("cuda:1", DistInfo()) == torch.device("cuda", 1)
     assert device_for("cuda", DistInfo(rank=1, world_size=2, local_rank=1)).index == 1
+
+
+def test_inference_device_is_chosen_once_and_refused_in_one_line(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from avgcli import compute
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    try:
+        assert compute.use("auto") == torch.device("cpu") == compute.current()
+        with pytest.raises(UsageError, match="no CUDA device is available here"):
+            compute.use("cuda")
+        assert compute.current() == torch.device("cpu")  # a refusal changes nothing
+    finally:
+        compute.use("cpu")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["eval-offline", "--audio-only"],
+        ["eval-offline", "--compare"],
+        ["run-task", "--scene", "1", "--episodes", "1"],
+    ],
+)
+def test_eval_and_run_task_refuse_a_missing_gpu_before_anything_runs(
+    paper_ds: Any, args: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from typer.testing import CliRunner
+
+    from avgcli.cli.main import app
+    from avgcli.drivers.sim.driver import SimDriver
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    connected: list[bool] = []
+    monkeypatch.setattr(SimDriver, "connect", lambda self: connected.append(True))
+    r = CliRunner().invoke(app, [*args, "-d", str(paper_ds.root), "--device", "cuda"])
+    assert r.exit_code == 2 and "no CUDA device is available here" in r.output, r.output
+    assert "Traceback" not in r.output and not connected
+
+
+def test_model_loaders_put_the_network_on_the_inference_device(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Any
+) -> None:
+    """The loaders ask compute.current(); a network on another device gets its inputs there."""
+    from avgcli import compute
+    from avgcli.grounding.infer import score_scenes
+    from avgcli.grounding.model import GroundingConfig, GroundingNet
+    from avgcli.grounding.vocab import Vocab
+
+    asked: list[bool] = []
+    monkeypatch.setattr(compute, "current", lambda: asked.append(True) or torch.device("cpu"))
+    cfg = GroundingConfig(vocab_size=8, classes=["bottle", "bowl"], anchors=[[20, 20]] * 3,
+                          image_size=64)  # fmt: skip
+    net = GroundingNet(cfg).eval()
+    vocab = Vocab.build(["find the bottle"])
+    from avgcli.grounding.model_files import save_model
+
+    save_model(tmp_path / "g", net, vocab, {})
+    from avgcli.grounding.infer import Grounder
+    from avgcli.manifest.schema import Manifest
+
+    g = Grounder.load(tmp_path / "g", Manifest.model_construct())
+    assert asked and next(g.net.parameters()).device.type == "cpu"
+    images = torch.zeros(1, 3, 64, 64, dtype=torch.uint8)
+    out = score_scenes(g.net, vocab, images, [["find the bottle"]])
+    assert out[0].boxes.device.type == "cpu" and out[0].probs[0].device.type == "cpu"
+    assert not out[0].probs[0].requires_grad  # inference keeps no graph

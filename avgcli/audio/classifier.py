@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from avgcli import compute
 from avgcli.audio.decision import decide
 from avgcli.audio.frontend import FeatureExtractor, FeatureSpec, Normaliser
 from avgcli.audio.netconfig import ModelConfig
@@ -51,7 +52,8 @@ def _over_units(
     batch_size: int,
 ) -> np.ndarray:
     """``fn(x, lengths) -> (batch, k)`` over feature units in batches of similar lengths,
-    returned in the units' order as ``(n_units, k)`` float64 (``(0, 0)`` for no units)."""
+    returned in the units' order as ``(n_units, k)`` float64 (``(0, 0)`` for no units);
+    the batches go to ``device``, the results come back to the CPU."""
     out: np.ndarray | None = None
     order = np.argsort([len(u) for u in units], kind="stable")
     for s in range(0, len(order), batch_size):
@@ -64,15 +66,22 @@ def _over_units(
     return out if out is not None else np.zeros((0, 0))
 
 
+def _device_of(model: torch.nn.Module) -> torch.device:
+    p = next(model.parameters(), None)
+    return p.device if p is not None else torch.device("cpu")
+
+
 def unit_probabilities(
     model: torch.nn.Module,
     units: list[np.ndarray],
     norm: Normaliser,
-    device: torch.device | str = "cpu",
+    device: torch.device | str | None = None,
     batch_size: int = 128,
 ) -> np.ndarray:
-    """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``."""
+    """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``
+    (on ``device``; default: where the model's weights are)."""
     model.eval()
+    device = _device_of(model) if device is None else device
     if not units:
         return np.zeros((0, config_of(model).n_classes))
     return _over_units(
@@ -84,11 +93,12 @@ def unit_embeddings(
     model: torch.nn.Module,
     units: list[np.ndarray],
     norm: Normaliser,
-    device: torch.device | str = "cpu",
+    device: torch.device | str | None = None,
     batch_size: int = 128,
 ) -> np.ndarray:
     """Penultimate features ``(n_units, D)``, unit length (see ``unknown.penultimate``)."""
     model.eval()
+    device = _device_of(model) if device is None else device
     return _over_units(lambda x, n: penultimate(model, x, n), units, norm, device, batch_size)
 
 
@@ -232,7 +242,7 @@ class AudioClassifier:
             raise UsageError(
                 f"model folder {folder} is damaged ({type(e).__name__}: {e})"
             ) from None
-        model.eval()
+        model.to(compute.current()).eval()
         bank = None
         if (folder / BANK).is_file():
             from avgcli.weights import load_torch_file

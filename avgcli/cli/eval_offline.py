@@ -11,6 +11,7 @@ from avgcli.cli.common import (
     CalibrateOpt,
     ConfidenceOpt,
     DatasetOpt,
+    DeviceOpt,
     JsonOpt,
     MaxActionsOpt,
     UnknownOpt,
@@ -143,6 +144,7 @@ def command(
     max_actions: MaxActionsOpt = None,
     calibrate: CalibrateOpt = None,
     unknown: UnknownOpt = None,
+    device: DeviceOpt = "cpu",
     json_: JsonOpt = False,
 ) -> None:
     """Print the paper's offline tables for a data set's test split and write a report.
@@ -187,6 +189,7 @@ def command(
             shift_seed=shift_seed,
             listen=ListenSettings(confidence, max_actions, calibrate, unknown=unknown),
             same_grounding=same_grounding,
+            device=device,
         )
         if (rrd is not None or view or view_web) and (audio_only or scene is not None):
             fail("--rrd/--view log the grounding test scenes; drop --audio-only/--scene", 2)

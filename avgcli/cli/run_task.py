@@ -13,6 +13,7 @@ from avgcli.cli.common import (
     CalibrateOpt,
     ConfidenceOpt,
     DatasetOpt,
+    DeviceOpt,
     DriverOpt,
     DriverOptsOpt,
     JsonOpt,
@@ -207,6 +208,7 @@ def command(
     rrd: RrdOpt = None,
     view: ViewOpt = False,
     view_web: ViewWebOpt = False,
+    device: DeviceOpt = "cpu",
     json_: JsonOpt = False,
 ) -> None:
     """Capture, ground, then pick, listen (yaw, roll, pitch, shake), and place or put back.
@@ -234,6 +236,7 @@ def command(
             trace_dir=trace,
             paper_model=paper_model,
             phrasings=phrasings,
+            device=device,
         )
         with recording("avg run-task", rrd, view, view_web, blueprint="run") as session:
             if session is not None:

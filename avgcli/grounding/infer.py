@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from avgcli import compute
 from avgcli.errors import UsageError
 from avgcli.grounding.data import encode_texts, to_float
 from avgcli.grounding.head import SCORE_THRESHOLD, Detections, above, detect
@@ -81,6 +82,10 @@ class SceneScores:
 FAINT = 0.01
 
 
+def _on_cpu(dets: list[Detections]) -> list[Detections]:
+    return [tuple(t.cpu() for t in d) for d in dets]  # type: ignore[misc]
+
+
 @torch.no_grad()
 def score_scenes(
     net: GroundingNet,
@@ -91,15 +96,16 @@ def score_scenes(
 ) -> list[SceneScores]:
     """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``;
     ``faint``: also keep the detections scoring at least :data:`FAINT`."""
-    vis = net.visual(to_float(images))
+    dev = next(net.parameters()).device  # the inputs go where the weights are (compute.py)
+    vis = net.visual(to_float(images.to(dev)))
     faints: list[Detections | None]
     if faint:
         # one pass at the faint threshold: a greedy NMS keeps a box by the boxes above it
         # only, so the default candidates are the faint ones that clear the default score
-        low = detect(net.head, vis.raw, score_threshold=FAINT)
+        low = _on_cpu(detect(net.head, vis.raw, score_threshold=FAINT))
         dets, faints = [above(d, SCORE_THRESHOLD) for d in low], list(low)
     else:
-        dets = detect(net.head, vis.raw, score_threshold=SCORE_THRESHOLD)
+        dets = _on_cpu(detect(net.head, vis.raw, score_threshold=SCORE_THRESHOLD))
         faints = [None] * len(dets)
     n_max = max(1, max(len(d[0]) for d in dets))
     B = len(images)
@@ -114,8 +120,10 @@ def score_scenes(
     beta: torch.Tensor | None = None
     if flat:
         tok, lengths = encode_texts(vocab, flat)
-        scores, beta = net.ground(vis, net.text(tok, lengths), img_index, boxes, classes)
-        probs_all = scores.sigmoid()
+        f_t = net.text(tok.to(dev), lengths)
+        scores, beta = net.ground(vis, f_t, img_index.to(dev), boxes.to(dev), classes.to(dev))
+        probs_all = scores.sigmoid().cpu()
+        beta = beta.cpu() if beta is not None else None
     h, w = images.shape[-2] // 16, images.shape[-1] // 16  # beta's grid: stride 16
     out, k = [], 0
     for b, (bx, sc, cl) in enumerate(dets):
@@ -269,7 +277,7 @@ class Grounder:
                 f"no grounding model folder {model_dir}; train one with `avg train-grounding`"
             )
         net, vocab = load_model(model_dir)
-        return cls(net, vocab, manifest)
+        return cls(net.to(compute.current()), vocab, manifest)
 
     def _check(self, rgb: np.ndarray, depth: np.ndarray | None) -> None:
         s = self.net.cfg.image_size

@@ -42,7 +42,7 @@ class PhraseAttentionEncoder(nn.Module):
         h, _ = self.gru(packed)
         h, _ = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=T)  # h_t
         logits = torch.einsum("md,btd->bmt", self.s, h)  # s_m . h_t
-        mask = torch.arange(T, device=tokens.device)[None, :] < lengths[:, None]
+        mask = torch.arange(T, device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
         a = logits.masked_fill(~mask[:, None, :], float("-inf")).softmax(-1)  # a_{m,t}
         q = torch.einsum("bmt,btv->bmv", a, e)  # q_m = sum_t a_{m,t} e_t
         return q.reshape(B, -1), a  # f_t = [q_subj, q_loc, q_rel]

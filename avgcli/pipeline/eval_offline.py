@@ -54,6 +54,7 @@ class EvalOfflineConfig:
     listen: ListenSettings | None = None  # active listening: --confidence, --max-actions
     same_grounding: bool = False  # --compare: both systems ground as ours (listening alone)
     hold_out: str | None = None  # --audio-only: the model was trained without this contents
+    device: str = "cpu"  # where the networks run: cpu, cuda, cuda:N or auto (compute.py)
 
 
 @on_disk_full(  # a bench set being recorded says more (record resumes)
@@ -66,6 +67,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -
 
     if cfg.audio_only and cfg.grounding_only:
         raise UsageError("--audio-only and --grounding-only exclude each other; pick one")
+    from avgcli import compute
+
+    compute.use(cfg.device)
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
     if cfg.observer is not None and cfg.audio_only:

@@ -71,6 +71,7 @@ class RunTaskConfig:
     observer: TraceObserver | None = None  # sees every trace line (e.g. avgcli.view's recorder)
     paper_model: Path | None = None  # --compare: the paper system's audio model
     phrasings: Path | None = None  # render drawn instructions with these
+    device: str = "cpu"  # where the networks run: cpu, cuda, cuda:N or auto (compute.py)
 
 
 def _scene_for(m: Manifest, scene: int | None, itype: str | None) -> Any:
@@ -102,6 +103,9 @@ def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult
     ds = Dataset.open(cfg.dataset)
     m = ds.manifest
     _check(cfg)
+    from avgcli import compute
+
+    compute.use(cfg.device)
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
