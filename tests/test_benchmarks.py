@@ -27,6 +27,8 @@ SCRIPTS: dict[str, list[str]] = {
     "audio_misses.py": ["-d", "{sds}"],
     "calibrate_twin.py": ["--trials", "1", "--poses", "8", "--methods", "park"],
     "coco_ap_agreement.py": ["-d", "{gds}"],
+    "decision_latency.py": ["-d", "{sds}", "--scene", "3", "--bottles", "2", "3",
+                            "--episodes", "1"],
     "cost_growth.py": ["--work", "{tmp}/growth", "--scales", "1", "--tiny", "--json"],
     "coco_round_trip.py": ["-d", "{gds}", "--work", "{tmp}/round-trip"],
     "enrol_contents.py": ["-d", "{sds}", "--contents", "hawthorn", "--takes", "1",
