@@ -12,8 +12,9 @@ features at the recipe's batch size; 16 images x 4 instructions of 256 x 256 per
 * the machine's peak measured in the same run, on the same thread count: a large matmul
   (1024^3) and the network's own largest convolution, forward + backward; utilisation is the
   step's GFLOP/s over the convolution's (and over the matmul's);
-* the grounding step again with weights and images in ``channels_last`` memory order (a
-  candidate speed-up: training does not use it yet);
+* the grounding step again with its convolutions' weights in the contiguous (NCHW) order, for
+  reference: the network keeps them, and its images, in ``channels_last`` order (what
+  training runs);
 * where the time goes: forward, backward, optimiser, the data preparation of a batch (the
   recipe's augmentation; the photometric redraw for the grounding), and the audio front end
   (features of one batch of 2-s clips, computed once per training run, not per epoch); plus
@@ -222,14 +223,14 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None
 
 
 def grounding_step(
-    device: torch.device, images: int, exprs: int = 4, channels_last: bool = False
+    device: torch.device, images: int, exprs: int = 4, contiguous: bool = False
 ) -> Step:
-    """The default grounding network's whole loss on random scenes of 256 x 256 (with
-    ``channels_last``: weights and images in NHWC memory order, a candidate speed-up)."""
+    """The default grounding network's whole loss on random scenes of 256 x 256, as training
+    runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
     torch.manual_seed(0)
     net = GroundingNet(cfg).to(device).train()
-    layout = torch.channels_last if channels_last else torch.contiguous_format
+    layout = torch.contiguous_format if contiguous else torch.channels_last
     net = net.to(memory_format=layout)
     step = TrainStep(net, TrainSettings())
     raw, *rest = random_batch(images, exprs)  # the images, then the rest of a step's inputs
@@ -243,7 +244,7 @@ def grounding_step(
         loss, _ = step(imgs, *fixed)
         return loss
 
-    name = "grounding (width 1/8)" + (", channels_last" if channels_last else "")
+    name = "grounding (width 1/8)" + (", contiguous weights" if contiguous else "")
     return Step(name, net, images, prepare, forward, 2e-3, device)
 
 
@@ -281,11 +282,11 @@ def main() -> None:
     images = 2 if a.tiny else 16
     clips = 4 if a.tiny else None
     g = grounding_step(device, images)
-    g_cl = grounding_step(device, images, channels_last=True)
+    g_nchw = grounding_step(device, images, contiguous=True)
     paper, front_paper, _ = audio_step("paper", device, clips)
     best, front_best, _ = audio_step("best", device, clips)
     rows = []
-    for step, front in ((paper, front_paper), (best, front_best), (g, None), (g_cl, None)):
+    for step, front in ((paper, front_paper), (best, front_best), (g, None), (g_nchw, None)):
         shape = largest_conv(step.net, lambda s=step: s.forward(s.inputs))
         if a.tiny:
             shape = (1, min(shape[1], 8), min(shape[2], 8), 16, 16, shape[5])

@@ -14,7 +14,7 @@ from avgcli.grounding.boxes import (
     nms,
     select_candidates,
 )
-from avgcli.grounding.fusion import LevelFusion
+from avgcli.grounding.fusion import LevelFusion, PyramidFusion, coord_map
 from avgcli.grounding.head import CandidateHead, above, detect
 from avgcli.grounding.language import PhraseAttentionEncoder
 from avgcli.grounding.model import FULL, GroundingConfig, GroundingNet, count_parameters
@@ -49,6 +49,39 @@ def test_fusion_is_the_papers_product() -> None:
     lr = torch.nn.functional.leaky_relu
     want = lr(fuse.W_t(f_t), 0.1)[:, :, None, None] * lr(fuse.W_v(f_v), 0.1)
     assert torch.allclose(fuse(f_v, f_t), want)
+
+
+def _fusion_as_written(fusion: PyramidFusion, f_v: list[torch.Tensor], f_t: torch.Tensor,
+                      img_index: torch.Tensor) -> torch.Tensor:
+    """The pyramid fusion as its equations read: every level per expression, each merge a 1x1
+    conv over the concatenation [up2(x); m; xy]."""
+    m1, m2, m3 = (lvl(v[img_index], f_t) for lvl, v in zip(fusion.levels, f_v, strict=True))
+    x = torch.nn.functional.interpolate(m1, scale_factor=2.0)
+    x = fusion.merge2(torch.cat([x, m2, coord_map(len(x), *m2.shape[2:], x.device)], 1))
+    x = torch.nn.functional.interpolate(x, scale_factor=2.0)
+    return fusion.merge3(torch.cat([x, m3, coord_map(len(x), *m3.shape[2:], x.device)], 1))
+
+
+@pytest.mark.parametrize("training", [False, True])
+def test_fusion_computed_per_image_equals_the_equations(training: bool) -> None:
+    """Per-image W_v and the split merges give what the equations give, in eval mode and in
+    training mode (every image with the same number of expressions, as training draws them:
+    batch norm sees the same statistics), gradients included."""
+    torch.manual_seed(0)
+    fusion = PyramidFusion(text_dim=6, vis_channels=[8, 4, 3], dim=5).train(training)
+    f_v = [torch.randn(3, c, s, s, requires_grad=True) for c, s in ((8, 2), (4, 4), (3, 8))]
+    f_t = torch.randn(6, 6, requires_grad=True)
+    img_index = torch.arange(3).repeat_interleave(2)
+    state = {k: v.clone() for k, v in fusion.state_dict().items()}
+    got = fusion(f_v, f_t, img_index)
+    g_got = torch.autograd.grad(got.square().sum(), [*f_v, f_t])
+    fusion.load_state_dict(state)  # the running statistics as before the first pass
+    want = _fusion_as_written(fusion, f_v, f_t, img_index)
+    g_want = torch.autograd.grad(want.square().sum(), [*f_v, f_t])
+    assert got.shape == (6, 5, 8, 8)
+    assert torch.allclose(got, want, atol=1e-5)
+    for a, b in zip(g_got, g_want, strict=True):
+        assert torch.allclose(a, b, atol=1e-4)
 
 
 def test_small_network_shapes_and_scores() -> None:

@@ -120,7 +120,7 @@ class GroundingNet(nn.Module):
         """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
         with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,),
         and the region attention beta (E, N, heads, h*w) over the stride-16 positions."""
-        f_m = self.fusion([v[img_index] for v in vis.f_v], f_t)
+        f_m = self.fusion(vis.f_v, f_t, img_index)
         return self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size, f_t)
 
 
