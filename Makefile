@@ -85,9 +85,15 @@ beside = ( $(2) ) > $(LOGS)/$(1).log 2>&1 & pid=$$!; ( $(3) ); f=$$?; \
 RECORD_SCENES = for s in 1 2 3 4 5 6; do \
 	$(AVG) record -d $(DEMO) --scene $$s --split train --split val --driver-opt render=random $(SCENES) && \
 	$(AVG) record -d $(DEMO) --scene $$s --split test $(SCENES) || exit 1; done
-AUDIO_LANE = $(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
+# The audio lane starts training as soon as its takes are in (build-dataset --only audio),
+# while the scenes are still being recorded.
+AUDIO_LANE = $(AVG) record -d $(DEMO) --all $(TAKES) && \
+	$(AVG) build-dataset -d $(DEMO) --only audio && \
+	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
 	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
 	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(REPORT)
+SCENE_LANE = $(RECORD_SCENES) && $(AVG) build-dataset -d $(DEMO) --only scenes && \
+	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
 ONLINE_LANE = $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(REPORT) && \
 	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(REPORT)
 
@@ -95,11 +101,9 @@ demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper $(INIT)
 	@echo "$(DEMO)" > datasets/.default  # the default data set of every command from now on
 	@mkdir -p $(LOGS)
-	@echo "== record: 960 audio takes (background) and the scenes of types 1-6"
-	@$(call beside,record-audio,$(AVG) record -d $(DEMO) --all $(TAKES),$(RECORD_SCENES))
-	$(AVG) build-dataset -d $(DEMO)
-	@echo "== train-audio (paper, best) and Table I in the background; train-grounding here"
-	@$(call beside,audio,$(AUDIO_LANE),$(AVG) train-grounding -d $(DEMO) $(GEPOCHS))
+	@echo "== background: record 960 audio takes, build the audio table, train-audio (paper, best), Table I"
+	@echo "== here: record the scenes of types 1-6, build their tables, train-grounding"
+	@$(call beside,audio,$(AUDIO_LANE),$(SCENE_LANE))
 	@echo "== online runs (scenes 1, 2; systems paper, no-audio, ours) in the background;"
 	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips),"
 	@echo "== and the grounding under the shifted look (--shift)"
@@ -135,8 +139,9 @@ gate: $(STAMP)
 	rm -rf $(GATE)
 	$(AVG) init $(GATE) --from datasets/paper --seed $(GATE_SEED) --image-width 128 > /dev/null
 	@mkdir -p $(GATE)/logs
-	@$(call beside,gate-audio,$(AVG) record -d $(GATE) --all,$(GATE_SCENES))
-	$(AVG) build-dataset -d $(GATE) > /dev/null
-	@$(call beside,gate-train,$(GATE_AUDIO),$(GATE_GROUNDING))
+	@$(call beside,gate-audio,$(AVG) record -d $(GATE) --all && \
+	  $(AVG) build-dataset -d $(GATE) --only audio > /dev/null && $(GATE_AUDIO),\
+	  $(GATE_SCENES) && $(AVG) build-dataset -d $(GATE) --only scenes > /dev/null && \
+	  $(GATE_GROUNDING))
 	$(AVG) eval-offline -d $(GATE) --compare --report $(GATE_REPORT)
 	$(AVG) check-bands $(GATE_REPORT) --bands benchmarks/bands/gate.json

@@ -121,6 +121,32 @@ def test_rebuild_is_deterministic(tmp_path: Path) -> None:
     assert Dataset.open(ds.root).manifest.tables["audio"].sha256 == first
 
 
+def test_only_builds_one_kind_of_table_and_keeps_the_others(paper_ds: Dataset) -> None:
+    """--only audio (while scenes are still being recorded) and --only scenes later give the
+    tables one build of everything gives; --only a kind with no recordings is refused."""
+    ds = paper_ds
+    for args in (["--all", "--takes", "5"], ["--scene", "1", "--count", "3"]):
+        r = runner.invoke(app, ["record", "-d", str(ds.root), *args])
+        assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "audio", "--json"])
+    assert r.exit_code == 0, r.output
+    assert set(_json(r.stdout)["tables"]) == {"audio"}
+    m = Dataset.open(ds.root).manifest
+    audio = m.tables["audio"].sha256
+    assert "scenes" not in m.tables
+    r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "scenes", "--json"])
+    assert r.exit_code == 0, r.output
+    assert "audio" not in _json(r.stdout)["tables"]
+    m = Dataset.open(ds.root).manifest
+    assert {"audio", "scenes", "instructions"} <= set(m.tables)
+    assert m.tables["audio"].sha256 == audio
+    r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "video"])
+    assert r.exit_code == 2 and "use audio or scenes" in _one_error_line(r.output)
+    audio_only = make_dataset(ds.root.parent / "lab")  # imported audio, no scenes
+    r = runner.invoke(app, ["build-dataset", "-d", str(audio_only.root), "--only", "scenes"])
+    assert r.exit_code == 2 and "has no scene recordings" in _one_error_line(r.output)
+
+
 def test_hf_datasets_reads_audio_and_classlabel(tmp_path: Path) -> None:
     datasets = pytest.importorskip(
         "datasets", reason="Hugging Face datasets is not installed here (optional interop check)"

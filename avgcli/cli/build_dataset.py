@@ -49,6 +49,15 @@ def command(
         Path | None,
         typer.Option("--images", help="Folder of its images (default: the file's folder)."),
     ] = None,
+    only: Annotated[
+        str | None,
+        typer.Option(
+            "--only",
+            help="Build one kind of table alone: audio (tables/audio.parquet) or scenes (the "
+            "scene and instruction tables); the others stay as they are. Lets audio training "
+            "start while scenes are still being recorded.",
+        ),
+    ] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Build the data set's tables: tables/audio.parquet (and scene tables when available).
@@ -63,7 +72,7 @@ def command(
     with handle_errors():
         cfg = BuildDatasetConfig(
             dataset=dataset, import_audio=import_audio, pattern=pattern, action=action,
-            import_annotations=import_annotations, images=images,
+            import_annotations=import_annotations, images=images, only=only,
         )  # fmt: skip
         with progress_bar("build-dataset", enabled=not json_) as update:
             result = run_build_dataset(

@@ -38,6 +38,7 @@ class BuildDatasetConfig:
     action: str | None = None
     import_annotations: Path | None = None  # a labelled COCO file (docs/annotate.md)
     images: Path | None = None  # where its images are (default: the file's folder)
+    only: str | None = None  # audio or scenes: build that table alone (the others stay)
 
 
 def run_build_dataset(
@@ -83,11 +84,19 @@ def run_build_dataset(
             f"data set {ds.root} has no recordings; record some with "
             f"`avg record --dataset {ds.root} --all` or import them with --import-audio DIR"
         )
+    if cfg.only not in (None, "audio", "scenes"):
+        raise UsageError(f"--only {cfg.only!r}: use audio or scenes")
+    if cfg.only is not None and not (n_audio if cfg.only == "audio" else n_scene):
+        how = "--all" if cfg.only == "audio" else "--scene N"
+        raise UsageError(
+            f"--only {cfg.only}: data set {ds.root} has no {cfg.only.rstrip('s')} recordings; "
+            f"record some with `avg record --dataset {ds.root} {how}`"
+        )
     tables: dict[str, dict[str, Any]] = {}
-    if n_audio:
+    if n_audio and cfg.only in (None, "audio"):
         entry = build_audio_table(ds, progress)
         tables["audio"] = {"path": str(ds.root / entry.path), "rows": entry.rows}
-    if n_scene:
+    if n_scene and cfg.only in (None, "scenes"):
         from avgcli.grounding.tables import build_scene_tables
 
         for name, info in build_scene_tables(ds, progress).items():
