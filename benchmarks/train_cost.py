@@ -14,7 +14,9 @@ features at the recipe's batch size; 16 images x 4 instructions of 256 x 256 per
   step's GFLOP/s over the convolution's (and over the matmul's);
 * the grounding step again with its convolutions' weights in the contiguous (NCHW) order, for
   reference: the network keeps them, and its images, in ``channels_last`` order (what
-  training runs);
+  training runs); and once more with the fusion computed as its equations read (every level
+  per expression, each merge a conv over the concatenation), how it ran before
+  ``avgcli.grounding.fusion.merge``;
 * where the time goes: forward, backward, optimiser, the data preparation of a batch (the
   recipe's augmentation; the photometric redraw for the grounding), and the audio front end
   (features of one batch of 2-s clips, computed once per training run, not per epoch); plus
@@ -30,6 +32,7 @@ import argparse
 import json
 import statistics
 import time
+import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -47,6 +50,7 @@ from avgcli.audio.netconfig import ModelConfig
 from avgcli.audio.networks import build_one, pad_batch
 from avgcli.audio.recipes import get_recipe
 from avgcli.grounding.augment import Photometric, photometric
+from avgcli.grounding.fusion import PyramidFusion, coord_map
 from avgcli.grounding.model import GroundingConfig, GroundingNet
 from avgcli.grounding.train import TrainSettings, TrainStep
 from avgcli.manifest.io import Dataset
@@ -222,16 +226,32 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None
     return Step(label[recipe_name], net, bsz, prepare, forward, recipe.lr, device), front, bsz
 
 
+def fusion_as_written(
+    self: PyramidFusion, f_v: list[torch.Tensor], f_t: torch.Tensor, img_index: torch.Tensor
+) -> torch.Tensor:
+    """The pyramid fusion as its equations read (every level per expression, each merge a 1x1
+    conv over the concatenation): how the network computed it before ``fusion.merge``."""
+    m1, m2, m3 = (lvl(v[img_index], f_t) for lvl, v in zip(self.levels, f_v, strict=True))
+    x = F.interpolate(m1, scale_factor=2.0)
+    x = self.merge2(torch.cat([x, m2, coord_map(len(x), *m2.shape[2:], x.device)], 1))
+    x = F.interpolate(x, scale_factor=2.0)
+    return self.merge3(torch.cat([x, m3, coord_map(len(x), *m3.shape[2:], x.device)], 1))
+
+
 def grounding_step(
-    device: torch.device, images: int, exprs: int = 4, contiguous: bool = False
+    device: torch.device, images: int, exprs: int = 4, contiguous: bool = False,
+    as_written: bool = False,
 ) -> Step:
     """The default grounding network's whole loss on random scenes of 256 x 256, as training
-    runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order."""
+    runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order;
+    ``as_written``: the fusion computed as its equations read (:func:`fusion_as_written`)."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
     torch.manual_seed(0)
     net = GroundingNet(cfg).to(device).train()
     layout = torch.contiguous_format if contiguous else torch.channels_last
     net = net.to(memory_format=layout)
+    if as_written:
+        net.fusion.forward = types.MethodType(fusion_as_written, net.fusion)  # type: ignore[method-assign]
     step = TrainStep(net, TrainSettings())
     raw, *rest = random_batch(images, exprs)  # the images, then the rest of a step's inputs
     fixed = [t.to(device) for t in rest]
@@ -244,7 +264,8 @@ def grounding_step(
         loss, _ = step(imgs, *fixed)
         return loss
 
-    name = "grounding (width 1/8)" + (", contiguous weights" if contiguous else "")
+    name = "grounding (width 1/8)" + (", contiguous weights" if contiguous else "") + (
+        ", fusion as written" if as_written else "")
     return Step(name, net, images, prepare, forward, 2e-3, device)
 
 
@@ -283,10 +304,12 @@ def main() -> None:
     clips = 4 if a.tiny else None
     g = grounding_step(device, images)
     g_nchw = grounding_step(device, images, contiguous=True)
+    g_written = grounding_step(device, images, as_written=True)
     paper, front_paper, _ = audio_step("paper", device, clips)
     best, front_best, _ = audio_step("best", device, clips)
     rows = []
-    for step, front in ((paper, front_paper), (best, front_best), (g, None), (g_nchw, None)):
+    for step, front in ((paper, front_paper), (best, front_best), (g, None), (g_nchw, None),
+                        (g_written, None)):
         shape = largest_conv(step.net, lambda s=step: s.forward(s.inputs))
         if a.tiny:
             shape = (1, min(shape[1], 8), min(shape[2], 8), 16, 16, shape[5])
