@@ -50,3 +50,21 @@ def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored() -> None:
     assert a.shape == (3, 5) and torch.equal(a, b)
     ens = build_model(ModelConfig(**{**cfg.to_json(), "members": 2}))
     assert len(ens.members) == 2 and isinstance(ens.members[0], SpecCNN)
+
+
+def test_inference_batch_is_small_for_the_cnn_and_never_changes_an_answer() -> None:
+    from avgcli.audio.classifier import inference_batch, unit_probabilities
+    from avgcli.audio.frontend import Normaliser
+
+    torch.manual_seed(0)
+    cnn = build_model(ModelConfig(n_features=2 * 16, n_classes=5, arch="cnn2d", n_maps=2,
+                                  channels=4, members=2))  # fmt: skip
+    gru = build_model(ModelConfig(n_features=8, n_classes=5))
+    assert inference_batch(cnn, "cpu") == 16 and inference_batch(gru, "cpu") == 128
+    assert inference_batch(cnn, "cuda") == inference_batch(gru, "cuda:1") == 256
+    rng = np.random.default_rng(0)
+    units = [rng.normal(size=(int(n), 32)).astype(np.float32) for n in rng.integers(5, 40, 50)]
+    norm = Normaliser(np.zeros(32, np.float32), np.ones(32, np.float32))
+    small = unit_probabilities(cnn, units, norm)
+    large = unit_probabilities(cnn, units, norm, batch_size=128)
+    assert small.shape == (50, 5) and np.allclose(small, large, atol=1e-6)

@@ -66,6 +66,22 @@ def _over_units(
     return out if out is not None else np.zeros((0, 0))
 
 
+#: Clips per inference batch on a CPU, by network: the 2-D CNN runs fastest in small batches
+#: (its activations stay in cache: 16 clips a batch took half the time per clip of 128 on this
+#: project's 2-core CPU, one thread), the Bi-GRU in large ones (its per-frame steps are shared;
+#: 16 a batch was a third slower than 32 or 128). Eval-mode batch norm: the batch size does not
+#: change an answer. On a GPU, large batches.
+CPU_BATCH = {"cnn2d": 16, "bigru": 128}
+GPU_BATCH = 256
+
+
+def inference_batch(model: torch.nn.Module, device: torch.device | str) -> int:
+    """The batch size :func:`unit_probabilities` uses for ``model`` on ``device``."""
+    if torch.device(device).type != "cpu":
+        return GPU_BATCH
+    return CPU_BATCH.get(config_of(model).arch, 128)
+
+
 def _device_of(model: torch.nn.Module) -> torch.device:
     p = next(model.parameters(), None)
     return p.device if p is not None else torch.device("cpu")
@@ -76,12 +92,14 @@ def unit_probabilities(
     units: list[np.ndarray],
     norm: Normaliser,
     device: torch.device | str | None = None,
-    batch_size: int = 128,
+    batch_size: int | None = None,
 ) -> np.ndarray:
     """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``
-    (on ``device``; default: where the model's weights are)."""
+    (on ``device``; default: where the model's weights are; ``batch_size``: default
+    :func:`inference_batch`)."""
     model.eval()
     device = _device_of(model) if device is None else device
+    batch_size = batch_size or inference_batch(model, device)
     if not units:
         return np.zeros((0, config_of(model).n_classes))
     return _over_units(
@@ -94,11 +112,12 @@ def unit_embeddings(
     units: list[np.ndarray],
     norm: Normaliser,
     device: torch.device | str | None = None,
-    batch_size: int = 128,
+    batch_size: int | None = None,
 ) -> np.ndarray:
     """Penultimate features ``(n_units, D)``, unit length (see ``unknown.penultimate``)."""
     model.eval()
     device = _device_of(model) if device is None else device
+    batch_size = batch_size or inference_batch(model, device)
     return _over_units(lambda x, n: penultimate(model, x, n), units, norm, device, batch_size)
 
 
