@@ -69,8 +69,9 @@ def _over_units(
 #: Clips per inference batch on a CPU, by network: the 2-D CNN runs fastest in small batches
 #: (its activations stay in cache: 16 clips a batch took half the time per clip of 128 on this
 #: project's 2-core CPU, one thread), the Bi-GRU in large ones (its per-frame steps are shared;
-#: 16 a batch was a third slower than 32 or 128). Eval-mode batch norm: the batch size does not
-#: change an answer. On a GPU, large batches.
+#: 16 a batch was a third slower than 32 or 128). Eval-mode batch norm: clips of one length
+#: (the protocol's) get the same answers in any batch; a clip padded to a longer one's length
+#: may move by ~1e-4 (its padded frames pass the batch norms). On a GPU, large batches.
 CPU_BATCH = {"cnn2d": 16, "bigru": 128}
 GPU_BATCH = 256
 
