@@ -43,29 +43,6 @@ METRICS = "metrics.json"
 CARD = "MODEL_CARD.md"
 
 
-@torch.no_grad()
-def _over_units(
-    fn: Any,
-    units: list[np.ndarray],
-    norm: Normaliser,
-    device: torch.device | str,
-    batch_size: int,
-) -> np.ndarray:
-    """``fn(x, lengths) -> (batch, k)`` over feature units in batches of similar lengths,
-    returned in the units' order as ``(n_units, k)`` float64 (``(0, 0)`` for no units);
-    the batches go to ``device``, the results come back to the CPU."""
-    out: np.ndarray | None = None
-    order = np.argsort([len(u) for u in units], kind="stable")
-    for s in range(0, len(order), batch_size):
-        idx = order[s : s + batch_size]
-        x, lengths = pad_batch([norm(units[i]) for i in idx])
-        y = fn(x.to(device), lengths).double().cpu().numpy()
-        if out is None:
-            out = np.zeros((len(units), y.shape[1]))
-        out[idx] = y
-    return out if out is not None else np.zeros((0, 0))
-
-
 #: Clips per inference batch on a CPU, by network: the 2-D CNN runs fastest in small batches
 #: (its activations stay in cache: 16 clips a batch took half the time per clip of 128 on this
 #: project's 2-core CPU, one thread), the Bi-GRU in large ones (its per-frame steps are shared;
@@ -83,9 +60,35 @@ def inference_batch(model: torch.nn.Module, device: torch.device | str) -> int:
     return CPU_BATCH.get(config_of(model).arch, 128)
 
 
-def _device_of(model: torch.nn.Module) -> torch.device:
-    p = next(model.parameters(), None)
-    return p.device if p is not None else torch.device("cpu")
+@torch.no_grad()
+def _over_units(
+    fn: Any,
+    model: torch.nn.Module,
+    units: list[np.ndarray],
+    norm: Normaliser,
+    device: torch.device | str | None,
+    batch_size: int | None,
+) -> np.ndarray:
+    """``fn(x, lengths) -> (batch, k)`` of ``model`` (put in eval mode) over feature units in
+    batches of similar lengths, returned in the units' order as ``(n_units, k)`` float64
+    (``(0, 0)`` for no units). The batches go to ``device`` (default: where the model's
+    weights are), ``batch_size`` at a time (default :func:`inference_batch`); the results come
+    back to the CPU."""
+    model.eval()
+    if device is None:
+        p = next(model.parameters(), None)
+        device = p.device if p is not None else torch.device("cpu")
+    batch_size = batch_size or inference_batch(model, device)
+    out: np.ndarray | None = None
+    order = np.argsort([len(u) for u in units], kind="stable")
+    for s in range(0, len(order), batch_size):
+        idx = order[s : s + batch_size]
+        x, lengths = pad_batch([norm(units[i]) for i in idx])
+        y = fn(x.to(device), lengths).double().cpu().numpy()
+        if out is None:
+            out = np.zeros((len(units), y.shape[1]))
+        out[idx] = y
+    return out if out is not None else np.zeros((0, 0))
 
 
 def unit_probabilities(
@@ -96,16 +99,11 @@ def unit_probabilities(
     batch_size: int | None = None,
 ) -> np.ndarray:
     """Softmax outputs ``(n_units, n_classes)`` of feature units ``[(n_frames, n_features)]``
-    (on ``device``; default: where the model's weights are; ``batch_size``: default
-    :func:`inference_batch`)."""
-    model.eval()
-    device = _device_of(model) if device is None else device
-    batch_size = batch_size or inference_batch(model, device)
+    (``device``, ``batch_size``: see :func:`_over_units`)."""
     if not units:
         return np.zeros((0, config_of(model).n_classes))
-    return _over_units(
-        lambda x, n: torch.softmax(model(x, n).double(), dim=1), units, norm, device, batch_size
-    )
+    return _over_units(lambda x, n: torch.softmax(model(x, n).double(), dim=1), model, units,
+                       norm, device, batch_size)  # fmt: skip
 
 
 def unit_embeddings(
@@ -116,10 +114,8 @@ def unit_embeddings(
     batch_size: int | None = None,
 ) -> np.ndarray:
     """Penultimate features ``(n_units, D)``, unit length (see ``unknown.penultimate``)."""
-    model.eval()
-    device = _device_of(model) if device is None else device
-    batch_size = batch_size or inference_batch(model, device)
-    return _over_units(lambda x, n: penultimate(model, x, n), units, norm, device, batch_size)
+    return _over_units(lambda x, n: penultimate(model, x, n), model, units, norm, device,
+                       batch_size)  # fmt: skip
 
 
 def per_clip_mean(values: np.ndarray, owner: np.ndarray, n_clips: int) -> np.ndarray:
