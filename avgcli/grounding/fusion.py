@@ -12,7 +12,7 @@ on the image only, so it is computed once per image, not once per expression (an
 with several expressions in training); and a merge's 1x1 conv over the concatenation splits
 into one conv per part, W [up(x); m; xy] = up(W_x x) + W_m m + W_xy xy, where a 1x1 conv
 commutes with the nearest 2x upsampling (so W_x runs on the coarse map, 4x fewer positions)
-and W_xy xy is one map for the whole batch. The grounding step is about a fifth faster on CPU
+and W_xy xy is one map for the whole batch. The grounding step is about a quarter faster on CPU
 (benchmarks/train_cost.py).
 """
 
