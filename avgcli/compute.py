@@ -5,6 +5,10 @@
 put a network on :func:`current`, and the inference functions move their inputs to the network's
 device and their results back to the CPU. Training takes its device explicitly
 (:mod:`avgcli.distributed`).
+
+:func:`cpu_math` is the CPU setting every torch command starts with: one thread (small
+networks run fastest on one here, and two jobs share the two cores without fighting) and
+denormal floats flushed to zero.
 """
 
 from __future__ import annotations
@@ -14,6 +18,20 @@ import torch
 from avgcli.distributed import DistInfo, device_for
 
 _current = torch.device("cpu")
+
+
+def cpu_math(threads: int = 1) -> None:
+    """Run torch on ``threads`` CPU threads, with denormal floats flushed to zero.
+
+    Denormals (magnitudes under ~1.2e-38 in float32) turn up in training as tiny gradients
+    and Adam moments; an x86 core computes on them tens of times slower than on normal
+    floats. Flushing them to zero (the FTZ/DAZ flags) changes no figure a training run
+    reports (the same losses to the last digit in the runs measured, docs/results.md) and
+    made a ``train-audio --recipe best`` epoch about a tenth faster on this project's CPUs.
+    A CPU without the flags (``torch.set_flush_denormal`` returns False) runs as before.
+    """
+    torch.set_num_threads(max(1, threads))
+    torch.set_flush_denormal(True)
 
 
 def use(device: str) -> torch.device:

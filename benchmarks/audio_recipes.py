@@ -96,9 +96,9 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     ap.add_argument("--tiny", action="store_true", help="one epoch per network")
     args = ap.parse_args()
-    import torch
+    from avgcli.compute import cpu_math
 
-    torch.set_num_threads(args.threads)
+    cpu_math(args.threads)  # what train-audio runs with
     rows = []
     for text in args.variant:
         recipe = parse_variant(text)

@@ -89,9 +89,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--tiny", action="store_true")
     a = ap.parse_args()
-    import torch
+    from avgcli.compute import cpu_math
 
-    torch.set_num_threads(1)
+    cpu_math(1)  # what the avg commands run with
     a.work.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     evals: list[dict[str, Any]] = []

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from avgcli.compute import cpu_math
 from avgcli.grounding.infer import Grounder
 from avgcli.grounding.model import FULL, SMALL, GroundingConfig, GroundingNet, count_parameters
 from avgcli.grounding.train import TrainSettings, TrainStep
@@ -136,7 +137,7 @@ def main() -> None:
     ap.add_argument("--tiny", action="store_true", help="a few repeats: does it run at all")
     a = ap.parse_args()
     reps = {"repeats": 1, "warmup": 0} if a.tiny else {}
-    torch.set_num_threads(a.threads)
+    cpu_math(a.threads)  # what train-grounding runs with
     torch.manual_seed(0)
     out: dict[str, object] = {"threads": a.threads}
     for name, arch in (("default", SMALL), ("full", FULL)):

@@ -49,6 +49,7 @@ from avgcli.audio.frontend import FeatureExtractor, n_maps
 from avgcli.audio.netconfig import ModelConfig
 from avgcli.audio.networks import build_one, pad_batch
 from avgcli.audio.recipes import get_recipe
+from avgcli.compute import cpu_math
 from avgcli.grounding.augment import Photometric, photometric
 from avgcli.grounding.fusion import PyramidFusion, coord_map
 from avgcli.grounding.model import GroundingConfig, GroundingNet
@@ -296,7 +297,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--tiny", action="store_true", help="one step each: does it run at all")
     a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+    cpu_math(a.threads)  # what the training commands run with
     device = torch.device(a.device)
     repeats = 1 if a.tiny else a.steps
     mm = peak_matmul(128 if a.tiny else 1024, repeats, device)

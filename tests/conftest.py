@@ -20,7 +20,9 @@ PAPER = REPO / "datasets" / "paper"
 def _one_thread() -> None:
     import torch
 
-    torch.set_num_threads(1)
+    from avgcli.compute import cpu_math
+
+    cpu_math(1)  # as every avg command
     torch.manual_seed(0)
 
 

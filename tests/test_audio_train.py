@@ -110,6 +110,10 @@ def test_interrupted_one_cycle_run_resumes_to_the_same_weights(tiny: Dataset) ->
     again = run_train_audio(dataclasses.replace(cut, resume=True))
     wc = _weights(again["model_dir"])
     assert all(torch.equal(wa[k], wc[k]) for k in wa)
+    # the one-cycle validates its second half only, and keeps its best epoch from there
+    metrics = json.loads((Path(whole["model_dir"]) / "metrics.json").read_text())
+    assert ["val_accuracy" in h for h in metrics["history"]] == [False, False, True, True]
+    assert metrics["best_epoch"] >= 2
 
 
 def test_folds_and_windows(tiny: Dataset) -> None:

@@ -20,8 +20,11 @@ neighbours in both directions; MFCCs spread a narrow-band burst over all coeffic
     z = [masked mean_t e, masked max_t e]                 (B, 8C)
     logits = W · dropout(z) + b
 
-Every convolution is followed by batch norm and a GELU. ``lengths`` shrink with the time
-pooling (⌈T/4⌉ valid frames, at least one), so padding never enters the pooled features.
+Every convolution is followed by batch norm and a GELU. The convolutions keep their weights,
+and the maps they read, in ``channels_last`` (NHWC) order: on a CPU the oneDNN kernels run a
+training step of this network about 7 % faster so (docs/results.md). ``lengths`` shrink with
+the time pooling (⌈T/4⌉ valid frames, at least one), so padding never enters the pooled
+features.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ class SpecCNN(nn.Module):
         self.block3 = nn.Sequential(*_conv(2 * c, 4 * c), *_conv(4 * c, 4 * c))
         self.drop = nn.Dropout(cfg.dropout)
         self.head = nn.Linear(8 * c, cfg.n_classes)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """Logits ``(batch, n_classes)`` of ``x: (batch, n_frames, n_maps * n_mels)``."""
@@ -59,6 +63,7 @@ class SpecCNN(nn.Module):
         lengths = lengths.to(x.device, torch.int64)
         keep = torch.arange(T, device=x.device)[None, :] < lengths[:, None]  # (B, T)
         h = (x * keep[:, :, None]).view(B, T, self.cfg.n_maps, self.n_mels).permute(0, 2, 3, 1)
+        h = h.contiguous(memory_format=torch.channels_last)
         h = F.avg_pool2d(self.block1(h), 2, ceil_mode=True)
         h = F.avg_pool2d(self.block2(h), 2, ceil_mode=True)
         e = self.block3(h).mean(dim=2)  # (B, 4C, T')

@@ -217,7 +217,8 @@ def evaluate(
 
 def fit(job: FitJob) -> FitResult:
     """Train one network on ``job``'s splits: early stopping, or a one-cycle schedule keeping
-    the best epoch, on the validation bottle accuracy (see :mod:`avgcli.pipeline.train_audio`)."""
+    the best epoch of its second half, on the validation bottle accuracy (see
+    :mod:`avgcli.pipeline.train_audio`)."""
     train, val, val_clips, data, norm = job.train, job.val, job.val_clips, job.data, job.norm
     recipe, seed, device, info = job.recipe, job.seed, job.device, job.info
     checkpoint, progress, label = job.checkpoint, job.progress, job.label
@@ -280,6 +281,10 @@ def fit(job: FitJob) -> FitResult:
 
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
     train_x = [norm(u) for u in train.feats]
+    # A one-cycle schedule validates its second half only: in the first the rate climbs to its
+    # peak and stays high, and the demo's members kept epochs 38-53 of 60 (docs/audio.md), so
+    # those validation passes (7 % of an epoch) bought nothing.
+    first_val = recipe.epochs // 2 if sched is not None else 0
     epoch = start_epoch - 1
     for epoch in range(start_epoch, recipe.epochs):
         if bad >= recipe.patience:
@@ -312,27 +317,34 @@ def fit(job: FitJob) -> FitResult:
                 sched.step()
             total += loss.item() * len(mine)
             count += len(mine)
-        acc, clip_acc, vloss = evaluate(model, val, norm, data, val_clips, recipe.decision, device)
         train_loss = dist_utils.all_reduce_mean(total / max(count, 1), info)
-        history.append(
-            {
-                "epoch": epoch,
-                "train_loss": train_loss,
-                "val_accuracy": acc,
-                "val_clip_accuracy": clip_acc,
-                "val_loss": vloss,
-            }
-        )
-        # Keep the best validation bottle accuracy (ties: the lower loss). Patience counts
-        # epochs without a real gain: a better accuracy, or at equal accuracy a loss lower by
-        # more than MIN_LOSS_GAIN (a saturated accuracy must not train on forever).
-        improved = acc > best_val or (acc == best_val and vloss < best_loss - MIN_LOSS_GAIN)
-        if acc > best_val or (acc == best_val and vloss < best_loss):
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            best_val, best_loss, best_epoch = acc, vloss, epoch
-        bad = 0 if improved else bad + 1
-        if progress is not None:
-            progress(epoch + 1, recipe.epochs, f"{label}epoch {epoch + 1} val {acc:.3f}")
+        if epoch < first_val:  # the one-cycle's first half: its best epoch is never here
+            history.append({"epoch": epoch, "train_loss": train_loss})
+            if progress is not None:
+                progress(epoch + 1, recipe.epochs, f"{label}epoch {epoch + 1}")
+        else:
+            acc, clip_acc, vloss = evaluate(
+                model, val, norm, data, val_clips, recipe.decision, device
+            )
+            history.append(
+                {
+                    "epoch": epoch,
+                    "train_loss": train_loss,
+                    "val_accuracy": acc,
+                    "val_clip_accuracy": clip_acc,
+                    "val_loss": vloss,
+                }
+            )
+            # Keep the best validation bottle accuracy (ties: the lower loss). Patience counts
+            # epochs without a real gain: a better accuracy, or at equal accuracy a loss lower
+            # by more than MIN_LOSS_GAIN (a saturated accuracy must not train on forever).
+            improved = acc > best_val or (acc == best_val and vloss < best_loss - MIN_LOSS_GAIN)
+            if acc > best_val or (acc == best_val and vloss < best_loss):
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                best_val, best_loss, best_epoch = acc, vloss, epoch
+            bad = 0 if improved else bad + 1
+            if progress is not None:
+                progress(epoch + 1, recipe.epochs, f"{label}epoch {epoch + 1} val {acc:.3f}")
         if checkpoint is not None and info.is_main:
             with atomic_path(checkpoint) as tmp:
                 torch.save(

@@ -173,14 +173,11 @@ def print_json(obj: Any) -> None:
 
 
 def pin_threads() -> None:
-    """Small torch models run fastest on one thread here; AVG_THREADS overrides."""
-    n = int(os.environ.get("AVG_THREADS", "1"))
-    try:
-        import torch
+    """One torch thread (small models run fastest on one here; AVG_THREADS overrides) and
+    denormals flushed to zero (:func:`avgcli.compute.cpu_math`)."""
+    from avgcli.compute import cpu_math
 
-        torch.set_num_threads(max(1, n))
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    cpu_math(int(os.environ.get("AVG_THREADS", "1")))
 
 
 @contextlib.contextmanager
