@@ -1,6 +1,7 @@
 """Where inference runs: the torch device a command chose with ``--device`` (default CPU).
 
-``eval-offline`` and ``run-task`` call :func:`use` once at their start; the model loaders
+``eval-offline`` and ``run-task`` run inside :func:`using` (the device for the call, the
+previous one after it); the model loaders
 (:meth:`avgcli.audio.classifier.AudioClassifier.load`, :meth:`avgcli.grounding.infer.Grounder.load`)
 put a network on :func:`current`, and the inference functions move their inputs to the network's
 device and their results back to the CPU. Training takes its device explicitly
@@ -12,6 +13,9 @@ denormal floats flushed to zero.
 """
 
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 import torch
 
@@ -43,6 +47,19 @@ def use(device: str) -> torch.device:
     global _current
     _current = device_for(device, DistInfo())
     return _current
+
+
+@contextlib.contextmanager
+def using(device: str) -> Iterator[torch.device]:
+    """:func:`use` ``device`` for the length of a ``with`` block, and the device before it
+    again after it (a library caller's later loads are not moved by an earlier command)."""
+    global _current
+    before = _current
+    chosen = use(device)
+    try:
+        yield chosen
+    finally:
+        _current = before
 
 
 def current() -> torch.device:

@@ -32,7 +32,6 @@ import argparse
 import json
 import statistics
 import time
-import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,6 @@ from avgcli.audio.networks import build_one, pad_batch
 from avgcli.audio.recipes import get_recipe
 from avgcli.compute import cpu_math
 from avgcli.grounding.augment import Photometric, photometric
-from avgcli.grounding.fusion import PyramidFusion, coord_map
 from avgcli.grounding.model import GroundingConfig, GroundingNet
 from avgcli.grounding.train import TrainSettings, TrainStep
 from avgcli.manifest.io import Dataset
@@ -227,32 +225,20 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None
     return Step(label[recipe_name], net, bsz, prepare, forward, recipe.lr, device), front, bsz
 
 
-def fusion_as_written(
-    self: PyramidFusion, f_v: list[torch.Tensor], f_t: torch.Tensor, img_index: torch.Tensor
-) -> torch.Tensor:
-    """The pyramid fusion as its equations read (every level per expression, each merge a 1x1
-    conv over the concatenation): how the network computed it before ``fusion.merge``."""
-    m1, m2, m3 = (lvl(v[img_index], f_t) for lvl, v in zip(self.levels, f_v, strict=True))
-    x = F.interpolate(m1, scale_factor=2.0)
-    x = self.merge2(torch.cat([x, m2, coord_map(len(x), *m2.shape[2:], x.device)], 1))
-    x = F.interpolate(x, scale_factor=2.0)
-    return self.merge3(torch.cat([x, m3, coord_map(len(x), *m3.shape[2:], x.device)], 1))
-
-
 def grounding_step(
     device: torch.device, images: int, exprs: int = 4, contiguous: bool = False,
     as_written: bool = False,
 ) -> Step:
     """The default grounding network's whole loss on random scenes of 256 x 256, as training
     runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order;
-    ``as_written``: the fusion computed as its equations read (:func:`fusion_as_written`)."""
+    ``as_written``: the fusion computed as its equations read (``PyramidFusion.as_written``)."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
     torch.manual_seed(0)
     net = GroundingNet(cfg).to(device).train()
     layout = torch.contiguous_format if contiguous else torch.channels_last
     net = net.to(memory_format=layout)
     if as_written:
-        net.fusion.forward = types.MethodType(fusion_as_written, net.fusion)  # type: ignore[method-assign]
+        net.fusion.forward = net.fusion.as_written  # type: ignore[method-assign]
     step = TrainStep(net, TrainSettings())
     raw, *rest = random_batch(images, exprs)  # the images, then the rest of a step's inputs
     fixed = [t.to(device) for t in rest]

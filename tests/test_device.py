@@ -9,6 +9,7 @@ import torch
 
 from avgcli.distributed import DistInfo, device_for, resolve_device
 from avgcli.errors import UsageError
+from avgcli.manifest.io import Dataset
 
 
 def test_auto_is_cuda_where_there_is_one_else_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -45,6 +46,19 @@ def test_inference_device_is_chosen_once_and_refused_in_one_line(
         compute.use("cpu")
 
 
+def test_a_command_device_lasts_for_the_call_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    from avgcli import compute
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert compute.current() == torch.device("cpu")
+    with compute.using("cuda:1") as dev:
+        assert dev == compute.current() == torch.device("cuda", 1)
+    assert compute.current() == torch.device("cpu")
+    with pytest.raises(RuntimeError), compute.using("cuda"):  # restored after an error too
+        raise RuntimeError("a failed command")
+    assert compute.current() == torch.device("cpu")
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -58,15 +72,20 @@ def test_eval_and_run_task_refuse_a_missing_gpu_before_anything_runs(
 ) -> None:
     from typer.testing import CliRunner
 
+    from avgcli.audio.classifier import AudioClassifier
     from avgcli.cli.main import app
     from avgcli.drivers.sim.driver import SimDriver
+    from avgcli.grounding.infer import Grounder
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    connected: list[bool] = []
-    monkeypatch.setattr(SimDriver, "connect", lambda self: connected.append(True))
+    started: list[str] = []  # nothing may connect, load a network or open the data set
+    monkeypatch.setattr(SimDriver, "connect", lambda self: started.append("connect"))
+    for cls in (Grounder, AudioClassifier):
+        monkeypatch.setattr(cls, "load", lambda *a, **k: started.append("load"))
+    monkeypatch.setattr(Dataset, "open", lambda *a, **k: started.append("open"))
     r = CliRunner().invoke(app, [*args, "-d", str(paper_ds.root), "--device", "cuda"])
     assert r.exit_code == 2 and "no CUDA device is available here" in r.output, r.output
-    assert "Traceback" not in r.output and not connected
+    assert "Traceback" not in r.output and started == []
 
 
 def test_model_loaders_put_the_network_on_the_inference_device(

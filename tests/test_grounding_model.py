@@ -14,7 +14,7 @@ from avgcli.grounding.boxes import (
     nms,
     select_candidates,
 )
-from avgcli.grounding.fusion import LevelFusion, PyramidFusion, coord_map
+from avgcli.grounding.fusion import LevelFusion, PyramidFusion
 from avgcli.grounding.head import CandidateHead, above, detect
 from avgcli.grounding.language import PhraseAttentionEncoder
 from avgcli.grounding.model import FULL, GroundingConfig, GroundingNet, count_parameters
@@ -51,17 +51,6 @@ def test_fusion_is_the_papers_product() -> None:
     assert torch.allclose(fuse(f_v, f_t), want)
 
 
-def _fusion_as_written(fusion: PyramidFusion, f_v: list[torch.Tensor], f_t: torch.Tensor,
-                      img_index: torch.Tensor) -> torch.Tensor:
-    """The pyramid fusion as its equations read: every level per expression, each merge a 1x1
-    conv over the concatenation [up2(x); m; xy]."""
-    m1, m2, m3 = (lvl(v[img_index], f_t) for lvl, v in zip(fusion.levels, f_v, strict=True))
-    x = torch.nn.functional.interpolate(m1, scale_factor=2.0)
-    x = fusion.merge2(torch.cat([x, m2, coord_map(len(x), *m2.shape[2:], x.device)], 1))
-    x = torch.nn.functional.interpolate(x, scale_factor=2.0)
-    return fusion.merge3(torch.cat([x, m3, coord_map(len(x), *m3.shape[2:], x.device)], 1))
-
-
 @pytest.mark.parametrize("training", [False, True])
 def test_fusion_computed_per_image_equals_the_equations(training: bool) -> None:
     """Per-image W_v and the split merges give what the equations give, in eval mode and in
@@ -76,7 +65,7 @@ def test_fusion_computed_per_image_equals_the_equations(training: bool) -> None:
     got = fusion(f_v, f_t, img_index)
     g_got = torch.autograd.grad(got.square().sum(), [*f_v, f_t])
     fusion.load_state_dict(state)  # the running statistics as before the first pass
-    want = _fusion_as_written(fusion, f_v, f_t, img_index)
+    want = fusion.as_written(f_v, f_t, img_index)
     g_want = torch.autograd.grad(want.square().sum(), [*f_v, f_t])
     assert got.shape == (6, 5, 8, 8)
     assert torch.allclose(got, want, atol=1e-5)

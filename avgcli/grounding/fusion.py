@@ -88,3 +88,18 @@ class PyramidFusion(nn.Module):
             m.append(fuse.text(f_t) * (v if img_index is None else v[img_index]))
         m1, m2, m3 = m
         return merge(self.merge3, merge(self.merge2, m1, m2), m3)
+
+    def as_written(
+        self, f_v: list[torch.Tensor], f_t: torch.Tensor, img_index: torch.Tensor
+    ) -> torch.Tensor:
+        """The same f_m as :meth:`forward`, computed as the equations read: every level once
+        per expression, each merge a 1x1 convolution over the concatenation [up2(x); m; xy].
+        Kept as the statement ``forward`` is checked against (tests) and timed against
+        (``benchmarks/train_cost.py``); 35 % slower per training step."""
+        m1, m2, m3 = (lvl(v[img_index], f_t) for lvl, v in zip(self.levels, f_v, strict=True))
+        x = F.interpolate(m1, scale_factor=2.0)
+        xy = coord_map(len(x), m2.shape[2], m2.shape[3], x.device)
+        x = self.merge2(torch.cat([x, m2, xy], 1))
+        x = F.interpolate(x, scale_factor=2.0)
+        xy = coord_map(len(x), m3.shape[2], m3.shape[3], x.device)
+        return self.merge3(torch.cat([x, m3, xy], 1))

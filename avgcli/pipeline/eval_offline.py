@@ -62,14 +62,19 @@ class EvalOfflineConfig:
     rerun="run the same command again: it evaluates again from the start",
 )
 def run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None = None) -> dict[str, Any]:
-    """Run the parts ``cfg`` asks for; returns the JSON result plus ``markdown`` to print."""
-    from avgcli.pipeline.eval_audio import EvalAudioConfig, run_eval_audio
+    """Run the parts ``cfg`` asks for; returns the JSON result plus ``markdown`` to print. The
+    networks run on ``cfg.device`` (:func:`avgcli.compute.using`)."""
+    from avgcli import compute
 
     if cfg.audio_only and cfg.grounding_only:
         raise UsageError("--audio-only and --grounding-only exclude each other; pick one")
-    from avgcli import compute
+    with compute.using(cfg.device):
+        return _run_eval_offline(cfg, progress)
 
-    compute.use(cfg.device)
+
+def _run_eval_offline(cfg: EvalOfflineConfig, progress: Progress | None) -> dict[str, Any]:
+    from avgcli.pipeline.eval_audio import EvalAudioConfig, run_eval_audio
+
     if cfg.audio_only and cfg.scene is not None:
         raise UsageError("--scene restricts Table III; it does not go with --audio-only")
     if cfg.observer is not None and cfg.audio_only:

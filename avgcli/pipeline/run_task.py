@@ -99,13 +99,18 @@ def _ask_operator(text: str) -> bool | None:
 
 def run_task(cfg: RunTaskConfig, on_step: StepFn | None = None) -> RunTaskResult:
     """Run the closed loop as ``cfg`` says. Faults and Ctrl-C end the run with ``error`` set
-    after the world is made safe and the trace saved; they do not raise."""
+    after the world is made safe and the trace saved; they do not raise. The networks run on
+    ``cfg.device`` (:func:`avgcli.compute.using`)."""
+    from avgcli import compute
+
+    with compute.using(cfg.device):
+        return _run_task(cfg, on_step)
+
+
+def _run_task(cfg: RunTaskConfig, on_step: StepFn | None) -> RunTaskResult:
     ds = Dataset.open(cfg.dataset)
     m = ds.manifest
     _check(cfg)
-    from avgcli import compute
-
-    compute.use(cfg.device)
     from avgcli.grounding.infer import Grounder
     from avgcli.grounding.parse import parse_instruction
 
