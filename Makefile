@@ -94,6 +94,9 @@ AUDIO_LANE = $(AVG) record -d $(DEMO) --all $(TAKES) && \
 	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(REPORT)
 SCENE_LANE = $(RECORD_SCENES) && $(AVG) build-dataset -d $(DEMO) --only scenes && \
 	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
+EVAL_LANE = $(AVG) eval-offline -d $(DEMO) --compare --shift --report $(REPORT) $(EVAL) && \
+	$(AVG) eval-offline -d $(DEMO) --grounding-only --phrasings datasets/phrasings/heldout.tsv \
+	--report $(REPORT)
 ONLINE_LANE = $(AVG) run-task -d $(DEMO) --scene 1 --episodes $(EPISODES) --compare --report $(REPORT) && \
 	$(AVG) run-task -d $(DEMO) --scene 2 --episodes $(EPISODES) --compare --report $(REPORT)
 
@@ -106,10 +109,9 @@ demo: $(STAMP)
 	@$(call beside,audio,$(AUDIO_LANE),$(SCENE_LANE))
 	@echo "== online runs (scenes 1, 2; systems paper, no-audio, ours) in the background;"
 	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips),"
-	@echo "== and the grounding under the shifted look (--shift)"
-	@$(call beside,online,$(ONLINE_LANE),$(AVG) eval-offline -d $(DEMO) --compare --shift --report $(REPORT) $(EVAL))
-	@echo "== grounding on the held-out phrasings (datasets/phrasings/heldout.tsv, never trained on)"
-	$(AVG) eval-offline -d $(DEMO) --grounding-only --phrasings datasets/phrasings/heldout.tsv --report $(REPORT)
+	@echo "== the grounding under the shifted look (--shift), then on the held-out phrasings"
+	@echo "== (datasets/phrasings/heldout.tsv, never trained on)"
+	@$(call beside,online,$(ONLINE_LANE),$(EVAL_LANE))
 	@echo "report: $(REPORT)/report.md"
 	@echo "== the figures against their bands (a draw on another CPU lands inside; docs/results.md)"
 	@if [ "$(QUICK)" = 1 ]; then echo "QUICK=1: its models are too small for the bands; not checked"; \
