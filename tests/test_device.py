@@ -115,3 +115,19 @@ def test_model_loaders_put_the_network_on_the_inference_device(
     out = score_scenes(g.net, vocab, images, [["find the bottle"]])
     assert out[0].boxes.device.type == "cpu" and out[0].probs[0].device.type == "cpu"
     assert not out[0].probs[0].requires_grad  # inference keeps no graph
+
+
+def test_cpu_math_pins_threads_and_flushes_denormals() -> None:
+    """What every torch command starts with (the test session too, conftest.py)."""
+    from avgcli.compute import cpu_math
+
+    try:
+        cpu_math(2)
+        assert torch.get_num_threads() == 2
+        tiny = torch.tensor([1e-39], dtype=torch.float32)  # a denormal float32
+        if not torch.set_flush_denormal(True):
+            pytest.skip("this CPU has no flush-to-zero flags; cpu_math leaves denormals be")
+        assert (tiny * 1.0).item() == 0.0 and (torch.tensor([1e-30]) * 1.0).item() > 0
+    finally:
+        cpu_math(1)
+    assert torch.get_num_threads() == 1
