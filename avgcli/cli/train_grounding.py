@@ -24,7 +24,10 @@ from avgcli.cli.common import (
 def command(
     dataset: DatasetOpt,
     epochs: Annotated[
-        int | None, typer.Option("--epochs", help="Epochs (default 6, about 14 min on two cores).")
+        int | None,
+        typer.Option(
+            "--epochs", help="Epochs (default 6, about 11 min on a 2-core CPU beside another job)."
+        ),
     ] = None,
     width: Annotated[
         float | None, typer.Option("--width", help="Darknet width multiplier (default 1/8).")
