@@ -32,7 +32,11 @@ def cpu_math(threads: int = 1) -> None:
     floats. Flushing them to zero (the FTZ/DAZ flags) changes no figure a training run
     reports (the same losses to the last digit in the runs measured, docs/results.md) and
     made a ``train-audio --recipe best`` epoch about a tenth faster on this project's CPUs.
-    A CPU without the flags (``torch.set_flush_denormal`` returns False) runs as before.
+    A CPU without the flags (``torch.set_flush_denormal`` returns False) runs as before. The
+    flags belong to the calling thread and hold for the rest of the process, numpy's float
+    arithmetic on that thread included (float64 denormals, under ~2.2e-308, become zero too):
+    a command's own process ends with it; a library caller who needs IEEE subnormals later
+    calls ``torch.set_flush_denormal(False)``.
     """
     torch.set_num_threads(max(1, threads))
     torch.set_flush_denormal(True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +21,19 @@ PAPER = REPO / "datasets" / "paper"
 def _one_thread() -> None:
     import torch
 
-    from avgcli.compute import cpu_math
-
-    cpu_math(1)  # as every avg command
+    torch.set_num_threads(1)  # as every avg command (avgcli.compute.cpu_math)
     torch.manual_seed(0)
+
+
+@pytest.fixture(autouse=True)
+def _denormals_back() -> Iterator[None]:
+    """A command run in-process (CliRunner) flushes denormals for the rest of the process, as
+    its own process would (avgcli.compute.cpu_math); the next test starts with IEEE floats
+    again (hypothesis, for one, refuses to draw floats where subnormals are flushed)."""
+    yield
+    import torch
+
+    torch.set_flush_denormal(False)
 
 
 @pytest.fixture
