@@ -172,7 +172,7 @@ def print_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
-def pin_threads() -> None:
+def cpu_settings() -> None:
     """One torch thread (small models run fastest on one here; AVG_THREADS overrides) and
     denormals flushed to zero (:func:`avgcli.compute.cpu_math`)."""
     from avgcli.compute import cpu_math

@@ -15,10 +15,10 @@ from avgcli.cli.common import (
     JsonOpt,
     MaxActionsOpt,
     UnknownOpt,
+    cpu_settings,
     fail,
     handle_errors,
     note,
-    pin_threads,
     print_json,
     progress_bar,
 )
@@ -161,7 +161,7 @@ def command(
     side by side.
     """
     with handle_errors():
-        pin_threads()
+        cpu_settings()
         from avgcli.manifest.schema import SPLITS
         from avgcli.pipeline.eval_offline import EvalOfflineConfig, run_eval_offline
 

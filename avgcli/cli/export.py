@@ -10,9 +10,9 @@ import typer
 from avgcli.cli.common import (
     DatasetOpt,
     JsonOpt,
+    cpu_settings,
     handle_errors,
     note,
-    pin_threads,
     print_json,
     progress_bar,
 )
@@ -66,7 +66,7 @@ def command(
     `avg build-dataset --import-annotations FILE`.
     """
     with handle_errors():
-        pin_threads()
+        cpu_settings()
         cfg = ExportConfig(
             dataset=dataset, out=out_dir, format=format_, split=split, prelabel=prelabel,
             model=model, min_score=min_score, select=select,

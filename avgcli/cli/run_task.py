@@ -22,10 +22,10 @@ from avgcli.cli.common import (
     UnknownOpt,
     add_row,
     console,
+    cpu_settings,
     handle_errors,
     note,
     out,
-    pin_threads,
     print_json,
 )
 from avgcli.cli.view import RrdOpt, ViewOpt, ViewWebOpt, recording
@@ -218,7 +218,7 @@ def command(
     the run for the Rerun viewer as it happens (docs/view.md).
     """
     with handle_errors():
-        pin_threads()
+        cpu_settings()
         cfg = RunTaskConfig(
             instruction=instruction,
             dataset=dataset,

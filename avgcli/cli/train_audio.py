@@ -12,10 +12,10 @@ from avgcli.cli.common import (
     JsonOpt,
     ResumeOpt,
     SeedOpt,
+    cpu_settings,
     handle_errors,
     is_main_rank,
     note,
-    pin_threads,
     print_json,
     progress_bar,
 )
@@ -83,7 +83,7 @@ def command(
     Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA).
     """
     with handle_errors():
-        pin_threads()
+        cpu_settings()
         from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
 
         cfg = TrainAudioConfig(

@@ -12,10 +12,10 @@ from avgcli.cli.common import (
     JsonOpt,
     ResumeOpt,
     SeedOpt,
+    cpu_settings,
     handle_errors,
     is_main_rank,
     note,
-    pin_threads,
     print_json,
     progress_bar,
 )
@@ -86,7 +86,7 @@ def command(
     Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA; no retries there).
     """
     with handle_errors():
-        pin_threads()
+        cpu_settings()
         from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
 
         cfg = TrainGroundingConfig(
