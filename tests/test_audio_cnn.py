@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from avgcli.audio.cnn import SpecCNN
@@ -35,9 +36,11 @@ def test_logmel_features_have_two_maps_of_n_mels() -> None:
     assert FeatureSpec.from_json(spec.to_json()) == spec
 
 
-def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored() -> None:
+@pytest.mark.parametrize("stride", [1, 2])
+def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored(stride: int) -> None:
     torch.manual_seed(0)
-    cfg = ModelConfig(n_features=2 * 16, n_classes=5, arch="cnn2d", n_maps=2, channels=4)
+    cfg = ModelConfig(n_features=2 * 16, n_classes=5, arch="cnn2d", n_maps=2, channels=4,
+                      time_stride=stride)  # fmt: skip
     net = SpecCNN(cfg).eval()
     x = torch.randn(3, 30, 32)
     lengths = torch.tensor([30, 17, 5])
@@ -50,6 +53,26 @@ def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored() -> None:
     assert a.shape == (3, 5) and torch.equal(a, b)
     ens = build_model(ModelConfig(**{**cfg.to_json(), "members": 2}))
     assert len(ens.members) == 2 and isinstance(ens.members[0], SpecCNN)
+
+
+def test_time_stride_halves_the_frames_and_old_models_keep_stride_one() -> None:
+    from avgcli.audio.recipes import get_recipe
+
+    assert get_recipe("best").time_stride == 2 and get_recipe("paper").time_stride == 1
+    old = ModelConfig(n_features=32, n_classes=5, arch="cnn2d", n_maps=2, channels=4).to_json()
+    del old["time_stride"]  # a model folder written before the field existed
+    assert ModelConfig.from_json(old).time_stride == 1
+    seen: list[int] = []
+    x = torch.randn(2, 134, 32)  # a 2-s clip at the 15-ms hop
+    for stride in (1, 2):
+        net = SpecCNN(ModelConfig(**{**old, "time_stride": stride})).eval()
+        hook = net.block3.register_forward_hook(lambda m, i, o: seen.append(o.shape[-1]))
+        with torch.no_grad():
+            net(x, torch.tensor([134, 60]))
+        hook.remove()
+    assert seen == [34, 17]  # frames after block 3: ceil(134 / 4) and ceil(134 / 8)
+    with pytest.raises(ValueError, match="time_stride 3"):
+        SpecCNN(ModelConfig(**{**old, "time_stride": 3}))
 
 
 def test_inference_batch_is_small_for_the_cnn_and_does_not_change_the_answers() -> None:

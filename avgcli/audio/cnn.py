@@ -13,18 +13,21 @@ the simulator at −2 dB). A 3 × 3 convolution over (frequency, time) sees such
 neighbours in both directions; MFCCs spread a narrow-band burst over all coefficients.
 
     h = x.view(B, T, M, F).permute(0, 2, 3, 1)            (B, maps, mel bands, frames)
-    h = block_1(h)   conv 3x3 stride (2, 1) → conv 3x3    (B, C, F/2, T),  then avg-pool 2
-    h = block_2(h)   conv 3x3 → conv 3x3                  (B, 2C, F/4, T/2), then avg-pool 2
-    h = block_3(h)   conv 3x3 → conv 3x3                  (B, 4C, F/8, T/4)
-    e = mean over frequency                               (B, 4C, T/4)
+    h = block_1(h)   conv 3x3 stride (2, s) → conv 3x3    (B, C, F/2, T/s),  then avg-pool 2
+    h = block_2(h)   conv 3x3 → conv 3x3                  (B, 2C, F/4, T/2s), then avg-pool 2
+    h = block_3(h)   conv 3x3 → conv 3x3                  (B, 4C, F/8, T/4s)
+    e = mean over frequency                               (B, 4C, T/4s)
     z = [masked mean_t e, masked max_t e]                 (B, 8C)
     logits = W · dropout(z) + b
 
+``s`` is ``time_stride``: 2 in the ``best`` recipe, so that every layer after the first runs
+on half the frames (30 ms apart instead of the front end's 15 ms hop) and a training step
+costs half (docs/results.md); models trained with 1 (earlier releases) load as they were.
 Every convolution is followed by batch norm and a GELU. The convolutions keep their weights,
 and the maps they read, in ``channels_last`` (NHWC) order: on a CPU the oneDNN kernels run a
 training step of this network about 7 % faster so (docs/results.md). ``lengths`` shrink with
-the time pooling (⌈T/4⌉ valid frames, at least one), so padding never enters the pooled
-features.
+the time stride and pooling (⌈T/4s⌉ valid frames, at least one), so padding never enters the
+pooled features.
 """
 
 from __future__ import annotations
@@ -50,7 +53,11 @@ class SpecCNN(nn.Module):
         self.cfg = cfg
         self.n_mels = cfg.n_features // cfg.n_maps
         c = cfg.channels
-        self.block1 = nn.Sequential(*_conv(cfg.n_maps, c, stride=(2, 1)), *_conv(c, c))
+        if cfg.time_stride not in (1, 2):
+            raise ValueError(f"time_stride {cfg.time_stride} is not 1 or 2")
+        self.block1 = nn.Sequential(
+            *_conv(cfg.n_maps, c, stride=(2, cfg.time_stride)), *_conv(c, c)
+        )
         self.block2 = nn.Sequential(*_conv(c, 2 * c), *_conv(2 * c, 2 * c))
         self.block3 = nn.Sequential(*_conv(2 * c, 4 * c), *_conv(4 * c, 4 * c))
         self.drop = nn.Dropout(cfg.dropout)
@@ -68,7 +75,8 @@ class SpecCNN(nn.Module):
         h = F.avg_pool2d(self.block2(h), 2, ceil_mode=True)
         e = self.block3(h).mean(dim=2)  # (B, 4C, T')
         t_out = e.shape[2]
-        valid = torch.clamp((lengths + 3) // 4, 1, t_out)  # frames left after two poolings of 2
+        s = self.cfg.time_stride
+        valid = torch.clamp((lengths + 4 * s - 1) // (4 * s), 1, t_out)  # after stride and pools
         m = torch.arange(t_out, device=x.device)[None, :] < valid[:, None]  # (B, T')
         mean = (e * m[:, None, :]).sum(2) / valid[:, None].to(e.dtype)
         mx = e.masked_fill(~m[:, None, :], float("-inf")).amax(2)

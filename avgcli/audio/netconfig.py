@@ -27,6 +27,7 @@ class ModelConfig:
     arch: Literal["bigru", "cnn2d"] = "bigru"
     n_maps: int = 1  # cnn2d: spectrogram maps side by side in a frame
     channels: int = 16  # cnn2d: width of the first conv block
+    time_stride: int = 1  # cnn2d: stride over frames of the first convolution (1 or 2)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -42,6 +42,7 @@ class Recipe:
     dropout: float = 0.0
     model: Literal["bigru", "cnn2d"] = "bigru"
     channels: int = 16  # cnn2d: width of the first conv block
+    time_stride: int = 1  # cnn2d: stride over frames of the first convolution
     frontend: Literal["none", "cnn"] = "none"
     pooling: Literal["last", "meanmax"] = "last"
     lr: float = 1e-3
@@ -70,6 +71,7 @@ RECIPES: dict[str, Recipe] = {
         gate=False,
         model="cnn2d",
         channels=16,
+        time_stride=2,
         dropout=0.3,
         lr=2e-3,
         schedule="onecycle",

@@ -235,6 +235,7 @@ def fit(job: FitJob) -> FitResult:
         arch=recipe.model,
         n_maps=maps,
         channels=recipe.channels,
+        time_stride=recipe.time_stride,
     )
     torch.manual_seed(stable_seed(seed, "init"))
     model = build_one(cfg)
