@@ -12,6 +12,8 @@ features at the recipe's batch size; 16 images x 4 instructions of 256 x 256 per
 * the machine's peak measured in the same run, on the same thread count: a large matmul
   (1024^3) and the network's own largest convolution, forward + backward; utilisation is the
   step's GFLOP/s over the convolution's (and over the matmul's);
+* the CNN again with the stride over frames of its first convolution at 1 (how it trained
+  before the ``best`` recipe set 2), for reference;
 * the grounding step again with its convolutions' weights in the contiguous (NCHW) order, for
   reference: the network keeps them, and its images, in ``channels_last`` order (what
   training runs); and once more with the fusion computed as its equations read (every level
@@ -182,10 +184,11 @@ class Step:
         return [{"op": e.key, "share": round(e.self_cpu_time_total / total, 3)} for e in rows[:n]]
 
 
-def audio_step(recipe_name: str, device: torch.device, clips: int | None
-               ) -> tuple[Step, float, int]:  # fmt: skip
+def audio_step(recipe_name: str, device: torch.device, clips: int | None,
+               time_stride: int | None = None) -> tuple[Step, float, int]:  # fmt: skip
     """The recipe's network on a batch of 2-s clips' features; also the front end's seconds
-    for the batch (computed once per run in training) and the batch size."""
+    for the batch (computed once per run in training) and the batch size. ``time_stride``
+    overrides the recipe's (the CNN's stride over frames; 1 is how it trained before)."""
     m = paper_manifest()
     recipe = get_recipe(recipe_name)
     spec = feature_spec(Dataset(Path("."), m), recipe, None)
@@ -201,7 +204,8 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None
     cfg = ModelConfig(n_features=feats[0].shape[1], n_classes=12, hidden=recipe.hidden,
                       layers=recipe.layers, dropout=recipe.dropout, frontend=recipe.frontend,
                       pooling=recipe.pooling, arch=recipe.model, n_maps=maps,
-                      channels=recipe.channels)  # fmt: skip
+                      channels=recipe.channels,
+                      time_stride=time_stride or recipe.time_stride)  # fmt: skip
     torch.manual_seed(0)
     net = build_one(cfg).to(device).train()
     labels = torch.as_tensor(rng.integers(0, 12, bsz), device=device)
@@ -222,7 +226,8 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None
         return F.cross_entropy(logits, labels, label_smoothing=recipe.label_smoothing)
 
     label = {"paper": "paper Bi-GRU (MFCC)", "best": "best CNN (log-mel), one member"}
-    return Step(label[recipe_name], net, bsz, prepare, forward, recipe.lr, device), front, bsz
+    name = label[recipe_name] + (f", time stride {time_stride}" if time_stride else "")
+    return Step(name, net, bsz, prepare, forward, recipe.lr, device), front, bsz
 
 
 def grounding_step(
@@ -294,9 +299,10 @@ def main() -> None:
     g_written = grounding_step(device, images, as_written=True)
     paper, front_paper, _ = audio_step("paper", device, clips)
     best, front_best, _ = audio_step("best", device, clips)
+    best_s1, _, _ = audio_step("best", device, clips, time_stride=1)  # as it trained before
     rows = []
-    for step, front in ((paper, front_paper), (best, front_best), (g, None), (g_nchw, None),
-                        (g_written, None)):
+    for step, front in ((paper, front_paper), (best, front_best), (best_s1, front_best), (g, None),
+                        (g_nchw, None), (g_written, None)):
         shape = largest_conv(step.net, lambda s=step: s.forward(s.inputs))
         if a.tiny:
             shape = (1, min(shape[1], 8), min(shape[2], 8), 16, 16, shape[5])
