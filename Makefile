@@ -81,18 +81,19 @@ beside = ( $(2) ) > $(LOGS)/$(1).log 2>&1 & pid=$$!; ( $(3) ); f=$$?; \
 
 # The grounding network trains and validates on scenes of the randomised look (domain
 # randomisation, docs/sim.md); the test scenes keep the default look, and --shift later
-# measures the shifted one.
-RECORD_SCENES = for s in 1 2 3 4 5 6; do \
-	$(AVG) record -d $(DEMO) --scene $$s --split train --split val --driver-opt render=random $(SCENES) && \
-	$(AVG) record -d $(DEMO) --scene $$s --split test $(SCENES) || exit 1; done
-# The audio lane starts training as soon as its takes are in (build-dataset --only audio),
-# while the scenes are still being recorded.
+# measures the shifted one. The scenes are recorded on both cores first, in two halves of about
+# the same length (types 5-6 have 624 training scenes each, types 1-4 324), so that the
+# grounding network, the longer of the two training steps, starts as early as it can.
+RECORD_SCENES = for s in $(1); do \
+	$(AVG) record -d $(DEMO) --scene $$s --split train --split val --driver-opt render=random $(SCENES) \
+	|| exit 1; done; for s in $(2); do $(AVG) record -d $(DEMO) --scene $$s --split test $(SCENES) \
+	|| exit 1; done
 AUDIO_LANE = $(AVG) record -d $(DEMO) --all $(TAKES) && \
 	$(AVG) build-dataset -d $(DEMO) --only audio && \
 	$(AVG) train-audio -d $(DEMO) --recipe paper --out audio-paper $(AEPOCHS) && \
 	$(AVG) train-audio -d $(DEMO) --recipe best --out audio-best $(BEST) && \
 	$(AVG) eval-offline -d $(DEMO) --audio-only --compare --report $(REPORT)
-SCENE_LANE = $(RECORD_SCENES) && $(AVG) build-dataset -d $(DEMO) --only scenes && \
+SCENE_LANE = $(AVG) build-dataset -d $(DEMO) --only scenes && \
 	$(AVG) train-grounding -d $(DEMO) $(GEPOCHS)
 EVAL_LANE = $(AVG) eval-offline -d $(DEMO) --compare --shift --report $(REPORT) $(EVAL) && \
 	$(AVG) eval-offline -d $(DEMO) --grounding-only --phrasings datasets/phrasings/heldout.tsv \
@@ -104,8 +105,10 @@ demo: $(STAMP)
 	@test -f $(DEMO)/manifest.json || $(AVG) init $(DEMO) --from datasets/paper $(INIT)
 	@echo "$(DEMO)" > datasets/.default  # the default data set of every command from now on
 	@mkdir -p $(LOGS)
+	@echo "== record the scenes of types 1-6 (train, val: the randomised look; test: the default)"
+	@$(call beside,scenes,$(call RECORD_SCENES,5 6,),$(call RECORD_SCENES,1 2 3 4,1 2 3 4 5 6))
 	@echo "== background: record 960 audio takes, build the audio table, train-audio (paper, best), Table I"
-	@echo "== here: record the scenes of types 1-6, build their tables, train-grounding"
+	@echo "== here: build the scene tables, train-grounding"
 	@$(call beside,audio,$(AUDIO_LANE),$(SCENE_LANE))
 	@echo "== online runs (scenes 1, 2; systems paper, no-audio, ours) in the background;"
 	@echo "== Tables I and III here (the paper's system and ours on the same instructions and clips),"
