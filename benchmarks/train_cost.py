@@ -201,11 +201,12 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None,
     feats, _ = fx.clips(waves)
     front = time.perf_counter() - t0
     maps = n_maps(recipe.features, recipe.floor)
+    stride = recipe.time_stride if time_stride is None else time_stride
     cfg = ModelConfig(n_features=feats[0].shape[1], n_classes=12, hidden=recipe.hidden,
                       layers=recipe.layers, dropout=recipe.dropout, frontend=recipe.frontend,
                       pooling=recipe.pooling, arch=recipe.model, n_maps=maps,
                       channels=recipe.channels,
-                      time_stride=time_stride or recipe.time_stride)  # fmt: skip
+                      time_stride=stride)  # fmt: skip
     torch.manual_seed(0)
     net = build_one(cfg).to(device).train()
     labels = torch.as_tensor(rng.integers(0, 12, bsz), device=device)
@@ -226,7 +227,7 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None,
         return F.cross_entropy(logits, labels, label_smoothing=recipe.label_smoothing)
 
     label = {"paper": "paper Bi-GRU (MFCC)", "best": "best CNN (log-mel), one member"}
-    name = label[recipe_name] + (f", time stride {time_stride}" if time_stride else "")
+    name = label[recipe_name] + ("" if time_stride is None else f", time stride {time_stride}")
     return Step(name, net, bsz, prepare, forward, recipe.lr, device), front, bsz
 
 
