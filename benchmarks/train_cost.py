@@ -14,6 +14,8 @@ features at the recipe's batch size; 16 images x 4 instructions of 256 x 256 per
   step's GFLOP/s over the convolution's (and over the matmul's);
 * the CNN again with the stride over frames of its first convolution at 1 (how it trained
   before the ``best`` recipe set 2), for reference;
+* the grounding step again with the backbone's stem at stride 1 (how it trained before new
+  models set 2, ``avgcli.grounding.darknet``), for reference;
 * the grounding step again with its convolutions' weights in the contiguous (NCHW) order, for
   reference: the network keeps them, and its images, in ``channels_last`` order (what
   training runs); and once more with the fusion computed as its equations read (every level
@@ -233,12 +235,15 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None,
 
 def grounding_step(
     device: torch.device, images: int, exprs: int = 4, contiguous: bool = False,
-    as_written: bool = False,
+    as_written: bool = False, stem_stride: int | None = None,
 ) -> Step:
     """The default grounding network's whole loss on random scenes of 256 x 256, as training
     runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order;
-    ``as_written``: the fusion computed as its equations read (``PyramidFusion.as_written``)."""
+    ``as_written``: the fusion computed as its equations read (``PyramidFusion.as_written``);
+    ``stem_stride``: the backbone's stem at this stride instead of the default's."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
+    if stem_stride is not None:
+        cfg.stem_stride = stem_stride
     torch.manual_seed(0)
     net = GroundingNet(cfg).to(device).train()
     layout = torch.contiguous_format if contiguous else torch.channels_last
@@ -258,7 +263,8 @@ def grounding_step(
         return loss
 
     name = "grounding (width 1/8)" + (", contiguous weights" if contiguous else "") + (
-        ", fusion as written" if as_written else "")
+        ", fusion as written" if as_written else "") + (
+        "" if stem_stride is None else f", stem stride {stem_stride}")
     return Step(name, net, images, prepare, forward, 2e-3, device)
 
 
@@ -296,6 +302,7 @@ def main() -> None:
     images = 2 if a.tiny else 16
     clips = 4 if a.tiny else None
     g = grounding_step(device, images)
+    g_s1 = grounding_step(device, images, stem_stride=1)  # as it trained before
     g_nchw = grounding_step(device, images, contiguous=True)
     g_written = grounding_step(device, images, as_written=True)
     paper, front_paper, _ = audio_step("paper", device, clips)
@@ -303,7 +310,7 @@ def main() -> None:
     best_s1, _, _ = audio_step("best", device, clips, time_stride=1)  # as it trained before
     rows = []
     for step, front in ((paper, front_paper), (best, front_best), (best_s1, front_best), (g, None),
-                        (g_nchw, None), (g_written, None)):
+                        (g_s1, None), (g_nchw, None), (g_written, None)):
         shape = largest_conv(step.net, lambda s=step: s.forward(s.inputs))
         if a.tiny:
             shape = (1, min(shape[1], 8), min(shape[2], 8), 16, 16, shape[5])

@@ -95,6 +95,28 @@ def test_full_configuration_forward_at_256() -> None:
     assert 40e6 < count_parameters(net.backbone) < 41e6
 
 
+def test_stem_stride_keeps_the_pyramid_and_the_parameters() -> None:
+    """The stem at stride 2 (new models) gives the same map sizes and parameters as Darknet-53's
+    stride-1 stem (folders without the field load as that), and runs no layer at full size."""
+    from avgcli.grounding.darknet import Darknet53
+
+    torch.manual_seed(0)
+    x = torch.rand(1, 3, 64, 64)
+    one, two = Darknet53(0.125, (1, 1, 1, 1, 1), 1), Darknet53(0.125, (1, 1, 1, 1, 1), 2)
+    assert count_parameters(one) == count_parameters(two)
+    assert [f.shape for f in one(x)] == [f.shape for f in two(x)] == [
+        (1, 32, 8, 8), (1, 64, 4, 4), (1, 128, 2, 2)]
+    assert tuple(two.stem(x).shape[2:]) == (32, 32) and tuple(one.stem(x).shape[2:]) == (64, 64)
+    cfg = GroundingConfig(vocab_size=8, classes=CLASSES, anchors=[[8, 8]])
+    assert cfg.stem_stride == 2
+    old = cfg.to_json()
+    del old["stem_stride"]
+    assert GroundingConfig.from_json(old).stem_stride == 1
+    assert GroundingConfig.from_json(cfg.to_json()).stem_stride == 2
+    with pytest.raises(ValueError, match="stem_stride"):
+        Darknet53(stem_stride=4)
+
+
 def test_head_loss_decreases_on_one_box() -> None:
     torch.manual_seed(0)
     head = CandidateHead(8, [[10.0, 10.0], [30.0, 30.0]], 3)

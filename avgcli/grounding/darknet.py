@@ -5,6 +5,12 @@ pyramid levels f_v_1, f_v_2, f_v_3 are 8 x 8 x 1024, 16 x 16 x 512 and 32 x 32 x
 ``width`` scales every channel count, ``blocks`` the residual blocks per stage and
 ``neck_depth`` the 1x1/3x3 pairs per pyramid level; the default CPU configuration is
 ``width=1/8, blocks=(1, 1, 2, 2, 1), neck_depth=1``.
+
+``stem_stride=2`` moves the first stage's stride-2 step into the stem: the stem's 3x3 conv
+runs at stride 2 and the first stage's 3x3 at stride 1, so the outputs keep strides 8/16/32
+and the same parameters, but nothing runs at the input's full resolution (the stem's
+BatchNorm and LeakyReLU over 8 x 256 x 256 per image were a tenth of a training step at width
+1/8, memory traffic rather than arithmetic; ``benchmarks/train_cost.py``).
 """
 
 from __future__ import annotations
@@ -46,16 +52,24 @@ class Darknet53(nn.Module):
     """Stem 3x3/32, then five stages (3x3 stride 2 to 64/128/256/512/1024, residual blocks).
 
     ``forward(x (B, 3, H, W))`` -> ``(C3, C4, C5)`` at strides 8, 16, 32.
+    ``stem_stride``: 1 as in Darknet-53, or 2 (see the module doc).
     """
 
-    def __init__(self, width: float = 1.0, blocks: tuple[int, ...] = (1, 2, 8, 8, 4)) -> None:
+    def __init__(
+        self, width: float = 1.0, blocks: tuple[int, ...] = (1, 2, 8, 8, 4), stem_stride: int = 1
+    ) -> None:
         super().__init__()
+        if stem_stride not in (1, 2):
+            raise ValueError(f"stem_stride must be 1 or 2, not {stem_stride}")
         self.channels = [ch(c, width) for c in (64, 128, 256, 512, 1024)]
-        self.stem = ConvBN(3, ch(32, width), 3)
+        self.stem = ConvBN(3, ch(32, width), 3, stem_stride)
         stages = []
         c_prev = ch(32, width)
-        for c, n in zip(self.channels, blocks, strict=True):
-            stages.append(nn.Sequential(ConvBN(c_prev, c, 3, 2), *[Residual(c) for _ in range(n)]))
+        for i, (c, n) in enumerate(zip(self.channels, blocks, strict=True)):
+            down = 2 if i > 0 or stem_stride == 1 else 1
+            stages.append(
+                nn.Sequential(ConvBN(c_prev, c, 3, down), *[Residual(c) for _ in range(n)])
+            )
             c_prev = c
         self.stages = nn.ModuleList(stages)
 

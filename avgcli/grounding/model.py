@@ -43,6 +43,8 @@ class GroundingConfig:
         anchors: ``(A, 2)`` anchor sizes in pixels (k-means on the training boxes).
         image_size: input side in pixels (a multiple of 32).
         width, blocks, neck_depth: Darknet-53/FPN multipliers (see :mod:`darknet`).
+        stem_stride: 2: the backbone's stem runs at stride 2 (new models), 1: as Darknet-53
+            (folders from before the field).
         hidden: Bi-GRU hidden size per direction; dim: fusion width D; heads: attention maps.
         attention_text: the sentence also enters the region attention's query and scorer.
         min_detection: lowest detection score (objectness x class probability) of a box that
@@ -58,6 +60,7 @@ class GroundingConfig:
     width: float = SMALL["width"]
     blocks: list[int] = field(default_factory=lambda: list(SMALL["blocks"]))
     neck_depth: int = SMALL["neck_depth"]
+    stem_stride: int = 2
     hidden: int = 64
     dim: int = 64
     heads: int = 4
@@ -70,7 +73,8 @@ class GroundingConfig:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> GroundingConfig:
-        return cls(**{"attention_text": False, **d})  # folders from before the field
+        # folders from before these fields
+        return cls(**{"attention_text": False, "stem_stride": 1, **d})
 
 
 @dataclass
@@ -85,7 +89,7 @@ class GroundingNet(nn.Module):
     def __init__(self, cfg: GroundingConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.backbone = Darknet53(cfg.width, tuple(cfg.blocks))
+        self.backbone = Darknet53(cfg.width, tuple(cfg.blocks), cfg.stem_stride)
         self.pyramid = FeaturePyramid(self.backbone.channels, cfg.width, cfg.neck_depth)
         self.language = PhraseAttentionEncoder(cfg.vocab_size, cfg.hidden)
         c1, c2, c3 = self.pyramid.out_channels
