@@ -33,6 +33,7 @@ peaks: checks that the script runs (the test suite does this), its numbers mean 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import time
@@ -186,22 +187,29 @@ class Step:
         return [{"op": e.key, "share": round(e.self_cpu_time_total / total, 3)} for e in rows[:n]]
 
 
+@functools.cache
+def front_end(recipe_name: str, clips: int) -> tuple[list[np.ndarray], float]:
+    """The recipe's features of ``clips`` random 2-s clips and the seconds they took, computed
+    once per recipe and batch (the CNN's rows at both time strides read the same features)."""
+    m = paper_manifest()
+    fx = FeatureExtractor(feature_spec(Dataset(Path("."), m), get_recipe(recipe_name), None))
+    rng = np.random.default_rng(0)
+    sr = m.audio.sample_rate
+    waves = [rng.standard_normal(2 * sr).astype(np.float32) * 0.05 for _ in range(clips)]
+    t0 = time.perf_counter()
+    feats, _ = fx.clips(waves)
+    return feats, time.perf_counter() - t0
+
+
 def audio_step(recipe_name: str, device: torch.device, clips: int | None,
                time_stride: int | None = None) -> tuple[Step, float, int]:  # fmt: skip
     """The recipe's network on a batch of 2-s clips' features; also the front end's seconds
     for the batch (computed once per run in training) and the batch size. ``time_stride``
     overrides the recipe's (the CNN's stride over frames; 1 is how it trained before)."""
-    m = paper_manifest()
     recipe = get_recipe(recipe_name)
-    spec = feature_spec(Dataset(Path("."), m), recipe, None)
-    fx = FeatureExtractor(spec)
-    sr = m.audio.sample_rate
     bsz = clips or recipe.batch_size
+    feats, front = front_end(recipe_name, bsz)
     rng = np.random.default_rng(0)
-    waves = [rng.standard_normal(2 * sr).astype(np.float32) * 0.05 for _ in range(bsz)]
-    t0 = time.perf_counter()
-    feats, _ = fx.clips(waves)
-    front = time.perf_counter() - t0
     maps = n_maps(recipe.features, recipe.floor)
     stride = recipe.time_stride if time_stride is None else time_stride
     cfg = ModelConfig(n_features=feats[0].shape[1], n_classes=12, hidden=recipe.hidden,

@@ -17,6 +17,8 @@ from typer.testing import CliRunner
 from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
 
+from .helpers import cli_json, one_error_line
+
 runner = CliRunner()
 RAMP = Path(__file__).resolve().parents[2] / "shared" / "data" / "ramp-granular"
 SR = 16000
@@ -75,17 +77,6 @@ def make_dataset(tmp_path: Path, takes: int = 5, actions: tuple[str, ...] = ("sh
     return Dataset.open(ds)
 
 
-def _json(stdout: str) -> dict:
-    return json.loads(stdout[stdout.index("{") :])
-
-
-def _one_error_line(output: str) -> str:
-    lines = [ln for ln in output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), output
-    assert "Traceback" not in output
-    return lines[0]
-
-
 # -- the table -------------------------------------------------------------------------------
 def test_table_columns_hf_metadata_and_splits(tmp_path: Path) -> None:
     ds = make_dataset(tmp_path)
@@ -117,7 +108,7 @@ def test_rebuild_is_deterministic(tmp_path: Path) -> None:
     first = ds.manifest.tables["audio"].sha256
     r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--json"])
     assert r.exit_code == 0, r.output
-    assert _json(r.stdout)["tables"]["audio"]["rows"] == 30
+    assert cli_json(r.stdout)["tables"]["audio"]["rows"] == 30
     assert Dataset.open(ds.root).manifest.tables["audio"].sha256 == first
 
 
@@ -130,21 +121,21 @@ def test_only_builds_one_kind_of_table_and_keeps_the_others(paper_ds: Dataset) -
         assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "audio", "--json"])
     assert r.exit_code == 0, r.output
-    assert set(_json(r.stdout)["tables"]) == {"audio"}
+    assert set(cli_json(r.stdout)["tables"]) == {"audio"}
     m = Dataset.open(ds.root).manifest
     audio = m.tables["audio"].sha256
     assert "scenes" not in m.tables
     r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "scenes", "--json"])
     assert r.exit_code == 0, r.output
-    assert "audio" not in _json(r.stdout)["tables"]
+    assert "audio" not in cli_json(r.stdout)["tables"]
     m = Dataset.open(ds.root).manifest
     assert {"audio", "scenes", "instructions"} <= set(m.tables)
     assert m.tables["audio"].sha256 == audio
     r = runner.invoke(app, ["build-dataset", "-d", str(ds.root), "--only", "video"])
-    assert r.exit_code == 2 and "use audio or scenes" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "use audio or scenes" in one_error_line(r.output)
     audio_only = make_dataset(ds.root.parent / "lab")  # imported audio, no scenes
     r = runner.invoke(app, ["build-dataset", "-d", str(audio_only.root), "--only", "scenes"])
-    assert r.exit_code == 2 and "has no scene recordings" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "has no scene recordings" in one_error_line(r.output)
 
 
 def test_hf_datasets_reads_audio_and_classlabel(tmp_path: Path) -> None:
@@ -165,7 +156,7 @@ def test_no_recordings_is_one_line_and_writes_nothing(paper_ds: Dataset) -> None
     before = (paper_ds.root / "manifest.json").read_text()
     r = runner.invoke(app, ["build-dataset", "-d", str(paper_ds.root)])
     assert r.exit_code == 2
-    assert "no recordings" in _one_error_line(r.output)
+    assert "no recordings" in one_error_line(r.output)
     assert not (paper_ds.root / "tables").exists()
     assert (paper_ds.root / "manifest.json").read_text() == before
 
@@ -176,7 +167,7 @@ def test_corrupt_recording_is_one_line(tmp_path: Path) -> None:
     victim = ds.path(ds.manifest.recordings[3].path)
     victim.write_bytes(b"fLaC garbage")
     r = runner.invoke(app, ["build-dataset", "-d", str(ds.root)])
-    assert r.exit_code == 2 and "not a readable audio file" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "not a readable audio file" in one_error_line(r.output)
     assert ds.path(ds.manifest.tables["audio"].path).read_bytes() == table_before
 
 
@@ -247,7 +238,7 @@ def test_wrong_pattern_is_one_line(tmp_path: Path, pattern: str, needle: str) ->
             pattern,
         ],
     )
-    assert r.exit_code == 2 and needle in _one_error_line(r.output)
+    assert r.exit_code == 2 and needle in one_error_line(r.output)
     assert not (tmp_path / "ds").exists()
 
 
@@ -266,7 +257,7 @@ def test_empty_or_corrupt_file_in_import_writes_nothing(tmp_path: Path) -> None:
             "{object}/{action}_{take}.wav",
         ],
     )
-    assert r.exit_code == 2 and "no samples" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "no samples" in one_error_line(r.output)
     assert not (tmp_path / "ds").exists()
     (src / "rice" / "shake_9.wav").write_bytes(b"RIFF....WAVEjunk")
     r = runner.invoke(
@@ -281,7 +272,7 @@ def test_empty_or_corrupt_file_in_import_writes_nothing(tmp_path: Path) -> None:
             "{object}/{action}_{take}.wav",
         ],
     )
-    assert r.exit_code == 2 and "not a readable audio file" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "not a readable audio file" in one_error_line(r.output)
     assert not (tmp_path / "ds").exists()
 
 
@@ -301,7 +292,7 @@ def test_import_ramp_granular(tmp_path: Path) -> None:
         ],
     )
     assert r.exit_code == 0, r.output
-    assert _json(r.stdout)["tables"]["audio"]["rows"] == 20
+    assert cli_json(r.stdout)["tables"]["audio"]["rows"] == 20
     ds = Dataset.open(tmp_path / "ramp")
     assert ds.manifest.content_names == [
         "messing_nut_m4",

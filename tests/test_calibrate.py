@@ -4,7 +4,6 @@ exactly where told inside a box)."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,8 @@ from avgcli.pipeline.calibrate import (
     CalibrationRejected,
     run_calibrate,
 )
+
+from .helpers import cli_json
 
 runner = CliRunner()
 SPEC = BoardSpec()
@@ -413,15 +414,11 @@ def fake_registered(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(registry.BUILTIN, "fakerig", "tests.test_calibrate:FakeRig")
 
 
-def _json(stdout: str) -> dict:
-    return json.loads(stdout[stdout.index("{") :])
-
-
 def test_cli_json_keys_on_a_twin(paper_ds: Dataset, fake_registered: None) -> None:
     args = ["calibrate", "-d", str(paper_ds.root), "--driver", "fakerig", "--poses", "10"]
     r = runner.invoke(app, [*args, "--json"])
     assert r.exit_code == 0, r.output
-    out = _json(r.stdout)
+    out = cli_json(r.stdout)
     assert {"translation_error_mm", "rotation_error_deg", "reprojection_px", "poses"} <= set(out)
     assert out["poses"] == 10 and out["translation_error_mm"] <= 2.0
     assert out["rotation_error_deg"] <= 0.2
@@ -434,7 +431,7 @@ def test_cli_saves_a_printable_board(tmp_path: Path) -> None:
     path = tmp_path / "board.png"
     r = runner.invoke(app, ["calibrate", "--save-board", str(path), "--dpi", "150", "--json"])
     assert r.exit_code == 0, r.output
-    assert _json(r.stdout)["board"] == "5x7 charuco 40/30 mm 4X4_50"
+    assert cli_json(r.stdout)["board"] == "5x7 charuco 40/30 mm 4X4_50"
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     per_square = round(0.04 / 0.0254 * 150)  # 236 px: 40 mm at 150 dpi
     assert img.shape == (7 * per_square + per_square, 5 * per_square + per_square)
@@ -448,7 +445,7 @@ def test_cli_dry_run_and_errors(paper_ds: Dataset, fake_registered: None) -> Non
     base = ["calibrate", "-d", str(paper_ds.root), "--driver", "fakerig"]
     r = runner.invoke(app, [*base, "--dry-run", "--json"])
     assert r.exit_code == 0, r.output
-    out = _json(r.stdout)
+    out = cli_json(r.stdout)
     assert out["dry_run"] is True and out["poses"] == 15 and len(out["tcp_poses"]) == 15
     r = runner.invoke(app, [*base, "--max-error", "0.01"])
     assert r.exit_code == 1 and "manifest untouched" in r.output
@@ -469,6 +466,6 @@ def test_calibrate_the_ur_twin_end_to_end(paper_ds: Dataset) -> None:
     args = ["calibrate", "-d", str(paper_ds.root), "--driver", "ur"]
     r = runner.invoke(app, [*args, "--driver-opt", "backend=twin", "--json"])
     assert r.exit_code == 0, r.output
-    out = _json(r.stdout)
+    out = cli_json(r.stdout)
     assert out["translation_error_mm"] <= 2.0 and out["rotation_error_deg"] <= 0.2, out
     assert out["poses"] >= 6

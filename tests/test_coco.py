@@ -17,38 +17,14 @@ from avgcli.annotations.coco import parse_scene_name
 from avgcli.annotations.coco_parse import parse_coco, read_attributes
 from avgcli.cli.main import app
 from avgcli.grounding.evaluate import evaluate_grounding
-from avgcli.grounding.synthetic import write_toy_scenes
-from avgcli.grounding.tables import build_scene_tables
 from avgcli.manifest.io import Dataset
-from avgcli.manifest.paper import paper_manifest
-from avgcli.manifest.schema import SplitCounts
 from avgcli.pipeline.init import run_init
 from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
 
+from .helpers import cli_json, one_error_line, toy_scenes
+
 pytest.importorskip("pycocotools", reason="install pycocotools (a core dependency of avg)")
 runner = CliRunner()
-
-
-def _json(stdout: str) -> dict:
-    return json.loads(stdout[stdout.index("{") :])
-
-
-def _one_error_line(output: str) -> str:
-    lines = [ln for ln in output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), output
-    assert "Traceback" not in output
-    return lines[0]
-
-
-def _toy(folder: Path, per_split: dict[str, int]) -> Dataset:
-    ds = Dataset(folder, paper_manifest(seed=3))
-    assert ds.manifest.instructions is not None
-    for k in ds.manifest.instructions.counts:
-        ds.manifest.instructions.counts[k] = SplitCounts(train=24, val=6, test=6)
-    write_toy_scenes(ds, per_split)
-    build_scene_tables(ds)
-    ds.save()
-    return Dataset.open(folder)
 
 
 def cvat_form(doc: dict[str, Any]) -> dict[str, Any]:
@@ -84,7 +60,7 @@ def cvat_form(doc: dict[str, Any]) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    return _toy(tmp_path_factory.mktemp("coco_toy"), {"train": 3, "val": 1, "test": 1})
+    return toy_scenes(tmp_path_factory.mktemp("coco_toy"), {"train": 3, "val": 1, "test": 1})
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +75,7 @@ def exported(toy: Dataset, tmp_path_factory: pytest.TempPathFactory) -> Path:
     r = runner.invoke(app, ["export", "-d", str(toy.root), "--format", "coco", "--out",
                             str(out), "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)
+    res = cli_json(r.stdout)
     assert res["images"] == 30 and res["labelled"] == 30 and res["unlabelled"] == 0
     cvat = cvat_form(json.loads((out / "annotations.json").read_text()))
     (out / "cvat.json").write_text(json.dumps(cvat))
@@ -116,7 +92,7 @@ def reimported(
                             str(exported / "cvat.json"), "--images", str(exported / "images"),
                             "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)
+    res = cli_json(r.stdout)
     assert res["annotations"]["scenes"] == 30 and res["annotations"]["new"] == 30
     assert res["tables"]["scenes"]["rows"] == 30
     return Dataset.open(fresh)
@@ -148,11 +124,11 @@ def test_export_loads_in_pycocotools(toy: Dataset, exported: Path) -> None:
 def test_export_split_and_bad_options(toy: Dataset, tmp_path: Path) -> None:
     r = runner.invoke(app, ["export", "-d", str(toy.root), "--out", str(tmp_path / "t"),
                             "--split", "test", "--json"])  # fmt: skip
-    assert r.exit_code == 0 and _json(r.stdout)["images"] == 6
+    assert r.exit_code == 0 and cli_json(r.stdout)["images"] == 6
     for args, needle in ((["--format", "voc"], "--format"), (["--split", "dev"], "--split")):
         r = runner.invoke(app, ["export", "-d", str(toy.root), "--out", str(tmp_path / "x"),
                                 *args])  # fmt: skip
-        assert r.exit_code == 2 and needle in _one_error_line(r.output)
+        assert r.exit_code == 2 and needle in one_error_line(r.output)
         assert not (tmp_path / "x").exists()
 
 
@@ -207,7 +183,7 @@ def test_round_trip_same_grounding_tra(
                             "--grounding-model", str(trained), "--report", str(tmp_path / "r"),
                             "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    g = _json(r.stdout)["grounding"]
+    g = cli_json(r.stdout)["grounding"]
     assert g["tra"] == before["tra"] and "map" in g and "map50" in g
 
 
@@ -229,7 +205,7 @@ def test_import_into_recorded_data_set_matches_recordings(
     r = runner.invoke(app, ["build-dataset", "-d", str(ds_dir), "--import-annotations",
                             str(tmp_path / "ls.json"), "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)["annotations"]
+    res = cli_json(r.stdout)["annotations"]
     assert res["matched"] == 30 and res["new"] == 0
     again = Dataset.open(ds_dir)
     assert again.manifest.tables["instructions"].sha256 == toy.manifest.tables[
@@ -328,7 +304,7 @@ def test_bad_file_refused_in_one_line_nothing_written(
         path.write_text(json.dumps(doc))
     r = runner.invoke(app, ["build-dataset", "-d", str(fresh), "--import-annotations", str(path),
                             "--images", str(exported / "images")])  # fmt: skip
-    line = _one_error_line(r.output)
+    line = one_error_line(r.output)
     assert r.exit_code == 2 and needle in line, line
     if spoil is not _bad_truncated:
         assert "image " in line and (spoil is _bad_missing_image or "annotation " in line)
@@ -364,7 +340,7 @@ def test_prelabel_drafts_for_unlabelled_scenes(
     assert r.exit_code == 0 and "--prelabel" in r.output
     r = runner.invoke(app, ["export", "-d", str(ds_dir), "--out", str(tmp_path / "b"),
                             "--prelabel", "--model", "nope"])  # fmt: skip
-    assert r.exit_code == 2 and "nope" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "nope" in one_error_line(r.output)
 
     from avgcli.pipeline import export as export_step
 
@@ -380,7 +356,7 @@ def test_prelabel_drafts_for_unlabelled_scenes(
     r = runner.invoke(app, ["export", "-d", str(ds_dir), "--out", str(out), "--prelabel",
                             "--model", str(trained), "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)
+    res = cli_json(r.stdout)
     assert res["prelabelled"] == len(real) and res["annotations"] > 2 * len(real)
     coco = COCO(str(out / "annotations.json"))
     drafts = [a for a in coco.dataset["annotations"] if a["attributes"].get("prelabel")]
@@ -409,7 +385,7 @@ def test_scene_that_cannot_carry_its_instruction_is_reported(
     r = runner.invoke(app, ["build-dataset", "-d", str(fresh), "--import-annotations", str(path),
                             "--images", str(exported / "images"), "--json"])
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)
+    res = cli_json(r.stdout)
     sid = "1/" + Path(image["file_name"]).stem.split("-")[2]
     unsupported = res["annotations"]["unsupported"]
     assert {"scene_id": sid, "instruction_type": "existence",

@@ -17,7 +17,8 @@ from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.enrol import check_new, normalise
 
-from .test_audio_data import _json, _one_error_line, make_dataset
+from .helpers import cli_json, one_error_line
+from .test_audio_data import make_dataset
 
 runner = CliRunner()
 
@@ -46,14 +47,14 @@ def test_record_new_object_appends_the_contents_and_leaves_the_others(paper_ds: 
     old = [rec.model_dump() for rec in Dataset.open(root).manifest.recordings]
     # unknown without --new-object: refused with the way to add it, nothing written
     r = runner.invoke(app, ["record", "-d", root, "-o", "particle", "--takes", "2"])
-    assert r.exit_code == 2 and "--new-object" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "--new-object" in one_error_line(r.output)
     assert "particle" not in Dataset.open(root).manifest.content_names
     r = runner.invoke(app, ["record", "-d", root, "-o", "Particle", "--new-object",
                             "--takes", "2", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
     m = Dataset.open(root).manifest
     assert m.content_names[-1] == "particle" and m.contents[-1].id == len(m.contents) - 1
-    assert len(_json(r.stdout)["written"]) == 2 * len(m.action_names)
+    assert len(cli_json(r.stdout)["written"]) == 2 * len(m.action_names)
     after = _files(Path(root))
     assert {k: v for k, v in after.items() if k in before} == before  # the others untouched
     now = {rec.id: rec.model_dump() for rec in m.recordings}
@@ -76,7 +77,7 @@ def test_a_new_name_that_collides_after_normalisation_is_refused(
 ) -> None:
     root = str(paper_ds.root)
     r = runner.invoke(app, ["record", "-d", root, "-o", name, "--new-object", "--takes", "1"])
-    assert r.exit_code == 2 and needle in _one_error_line(r.output)
+    assert r.exit_code == 2 and needle in one_error_line(r.output)
     assert not (paper_ds.root / "raw").exists() or not any((paper_ds.root / "raw").rglob("*.flac"))
     assert normalise(" Black - Beans ") == "black_beans"
     assert check_new(paper_ds.manifest, ["pill", "black beans"]) == ["black_beans"]
@@ -92,7 +93,7 @@ def test_start_weights_keep_known_rows_and_open_a_new_one(tiny: Dataset) -> None
     r = runner.invoke(app, ["train-audio", "-d", str(tiny.root), "--recipe", "paper",
                             "--epochs", "2", "--hold-out", "rice", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    folder = Path(_json(r.stdout)["model_dir"])
+    folder = Path(cli_json(r.stdout)["model_dir"])
     start = AudioClassifier.load(folder)
     (sd,) = start_weights(start, ["beads", "nails", "rice"])
     w = start.model.state_dict()
@@ -103,7 +104,7 @@ def test_start_weights_keep_known_rows_and_open_a_new_one(tiny: Dataset) -> None
     r = runner.invoke(app, ["train-audio", "-d", str(tiny.root), "--init-from", str(folder),
                             "--epochs", "2", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    out = Path(_json(r.stdout)["model_dir"])
+    out = Path(cli_json(r.stdout)["model_dir"])
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["classes"] == ["beads", "nails", "rice"] and cfg["init_from"] == str(folder)
     assert cfg["recipe"]["epochs"] == 2 and cfg["recipe"]["name"] == "paper"
@@ -119,7 +120,7 @@ def test_init_from_refusals(tiny: Dataset, tmp_path: Path) -> None:
     (g / "weights.pt").write_bytes(b"")
     for arg, needle in [(str(g), "a grounding model"), (str(tmp_path), "not an audio model")]:
         r = runner.invoke(app, ["train-audio", "-d", d, "--init-from", arg])
-        assert r.exit_code == 2 and needle in _one_error_line(r.output)
+        assert r.exit_code == 2 and needle in one_error_line(r.output)
     r = runner.invoke(app, ["train-audio", "-d", d, "--recipe", "paper", "--epochs", "1",
                             "--out", "mfcc13", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
@@ -129,7 +130,7 @@ def test_init_from_refusals(tiny: Dataset, tmp_path: Path) -> None:
     try:
         r = runner.invoke(app, ["train-audio", "-d", d, "--init-from",
                                 str(tiny.root / "models" / "mfcc13")])  # fmt: skip
-        assert r.exit_code == 2 and "feature settings differ" in _one_error_line(r.output)
+        assert r.exit_code == 2 and "feature settings differ" in one_error_line(r.output)
     finally:
         with tiny.transaction() as m:
             m.audio.mfcc.n_mfcc = was

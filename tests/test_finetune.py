@@ -21,8 +21,7 @@ from avgcli.manifest.io import Dataset
 from avgcli.pipeline.export import detection_entropy
 from avgcli.pipeline.train_grounding import TrainGroundingConfig, run_train_grounding
 
-from .test_audio_data import _json, _one_error_line
-from .test_coco import _toy
+from .helpers import cli_json, one_error_line, toy_scenes
 
 runner = CliRunner()
 CLASSES = ["bottle", "bowl", "banana", "cup"]
@@ -96,7 +95,7 @@ def test_a_model_of_another_size_or_without_bottle_and_bowl_is_refused() -> None
 # -- the command -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    return _toy(tmp_path_factory.mktemp("ft_toy"), {"train": 3, "val": 1, "test": 1})
+    return toy_scenes(tmp_path_factory.mktemp("ft_toy"), {"train": 3, "val": 1, "test": 1})
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +149,7 @@ def test_init_from_refusals(
         app, ["train-grounding", "-d", str(toy.root), *[subst.get(x, x) for x in args]]
     )
     assert r.exit_code != 0
-    assert needle in _one_error_line(r.output)
+    assert needle in one_error_line(r.output)
     assert sorted(p.name for p in (toy.root / "models").iterdir()) == before  # nothing written
 
 
@@ -170,7 +169,7 @@ def test_export_select_writes_the_least_sure_scenes(
     r = runner.invoke(app, ["export", "-d", d, "--out", str(tmp_path / "a"), "--prelabel",
                             "--select", "4", "--model", str(start), "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)
+    res = cli_json(r.stdout)
     assert res["images"] == 4 and res["selection"]["selected"] == 4
     assert res["selection"]["selected_mean"] >= res["selection"]["all_mean"]
     names = sorted(p.name for p in (tmp_path / "a" / "images").iterdir())
@@ -182,5 +181,5 @@ def test_export_select_writes_the_least_sure_scenes(
         (["--select", "0", "--prelabel"], "choose 1.."),
     ]:
         r = runner.invoke(app, ["export", "-d", d, "--out", str(tmp_path / "b"), *args])
-        assert r.exit_code != 0 and needle in _one_error_line(r.output)
+        assert r.exit_code != 0 and needle in one_error_line(r.output)
         assert not (tmp_path / "b").exists()

@@ -29,7 +29,9 @@ from avgcli.manifest.paper import paper_manifest
 from avgcli.manifest.schema import SPLITS
 from avgcli.pipeline.init import run_init
 from avgcli.seeding import stable_seed
-from tests.test_coco import _json, _toy, cvat_form
+from tests.test_coco import cvat_form
+
+from .helpers import cli_json, toy_scenes
 
 pytest.importorskip("pycocotools", reason="install pycocotools (a core dependency of avg)")
 runner = CliRunner()
@@ -51,7 +53,7 @@ def _export(ds: Dataset, out: Path) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, Path, Path]:
     """A toy data set, its export, and the CVAT-form file without positions."""
-    toy = _toy(tmp_path_factory.mktemp("lab_toy"), {"train": 3, "val": 1, "test": 1})
+    toy = toy_scenes(tmp_path_factory.mktemp("lab_toy"), {"train": 3, "val": 1, "test": 1})
     out = tmp_path_factory.mktemp("lab_export")
     doc = _export(toy, out)
     (out / "cvat.json").write_text(json.dumps(doc))
@@ -74,7 +76,7 @@ def test_images_without_depth_are_counted_and_warned(
     shutil.copytree(out / "images", bare)
     r = _import(toy, file, bare, tmp_path / "ds", "--json")
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)["annotations"]
+    res = cli_json(r.stdout)["annotations"]
     assert res["images_without_depth"] == 30 and res["objects_without_depth"] == n_ann
     warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
     assert len(warn) == 1 and warn[0].startswith("warning:"), r.stderr
@@ -89,7 +91,7 @@ def test_images_with_depth_no_warning(lab: tuple[Dataset, Path, Path], tmp_path:
     toy, out, file = lab
     r = _import(toy, file, out / "images", tmp_path / "ds", "--json")
     assert r.exit_code == 0, r.output
-    res = _json(r.stdout)["annotations"]
+    res = cli_json(r.stdout)["annotations"]
     assert res["images_without_depth"] == 0 and res["objects_without_depth"] == 0
     assert "warning" not in r.stderr
     lay = json.loads(next((tmp_path / "ds" / "raw" / "scenes").rglob("*.json")).read_text())
@@ -111,7 +113,7 @@ def test_image_folder_whose_name_contains_depth(
     for k, images in enumerate((tmp_path / name, tmp_path)):  # the folder, and its parent
         r = _import(toy, tmp_path / "ls.json", images, tmp_path / f"ds{k}", "--json")
         assert r.exit_code == 0, r.output
-        res = _json(r.stdout)["annotations"]
+        res = cli_json(r.stdout)["annotations"]
         assert res["new"] == 30, images
         assert res["images_without_depth"] == 0, images
         assert "warning" not in r.stderr
@@ -139,7 +141,7 @@ def test_few_scenes_cut_quota_no_repeated_sentence(tmp_path: Path) -> None:
     file.write_text(json.dumps(doc))
     r = _import(src, file, tmp_path / "export" / "images", tmp_path / "ds", "--json")
     assert r.exit_code == 0, r.output
-    instr = _json(r.stdout)["tables"]["instructions"]
+    instr = cli_json(r.stdout)["tables"]["instructions"]
     rows = _rows(tmp_path / "ds")
     assert instr["rows"] == len(rows) < 600  # not 9 600 rows from three scenes
     by_split = instr["splits"]

@@ -16,7 +16,8 @@ from avgcli.cli.main import app
 from avgcli.manifest.io import Dataset
 from avgcli.task.listen import ActiveListen
 
-from .test_audio_data import _json, _one_error_line, make_dataset
+from .helpers import cli_json, one_error_line
+from .test_audio_data import make_dataset
 from .test_task import ACTIONS, CLASSES, FakeClassifier, _episode
 
 runner = CliRunner()
@@ -80,7 +81,7 @@ def test_hold_out_trains_without_the_contents_and_eval_reports_unknown(
 ) -> None:
     d = str(tiny.root)
     _, out = _avg("train-audio", "-d", d, "--recipe", "paper", "--epochs", "8", "--json")
-    full = _json(out)
+    full = cli_json(out)
     assert full["unknown"]["score"] == "nearest" and full["unknown"]["n_val"] > 0
     assert (Path(full["model_dir"]) / "unknown.pt").is_file()
     active = Dataset.open(tiny.root).manifest.active_models["audio"]
@@ -88,7 +89,7 @@ def test_hold_out_trains_without_the_contents_and_eval_reports_unknown(
         "train-audio", "-d", d, "--recipe", "paper", "--epochs", "8", "--hold-out", "rice",
         "--json",
     )  # fmt: skip
-    held = _json(out)
+    held = cli_json(out)
     assert held["held_out"] == "rice" and held["model_dir"].endswith("-without-rice")
     cfg = json.loads((Path(held["model_dir"]) / "config.json").read_text())
     assert cfg["classes"] == ["beads", "nails"] and cfg["held_out"] == "rice"
@@ -101,15 +102,15 @@ def test_hold_out_trains_without_the_contents_and_eval_reports_unknown(
         "eval-offline", "-d", d, "--audio-only", "--hold-out", "rice", "--model", name,
         "--report", str(tmp_path / "rep"), "--json",
     )  # fmt: skip
-    u = _json(out)["unknown"]
+    u = cli_json(out)["unknown"]
     assert u["held_out"] == "rice" and u["held_out_bottles"] > 0 and u["known_bottles"] > 0
     for k in ("held_out_called_unknown", "known_called_unknown", "auroc"):
         assert 0.0 <= u[k] <= 1.0
-    assert set(_json(out)["table1"]["rows"]) == {"beads", "nails"}
+    assert set(cli_json(out)["table1"]["rows"]) == {"beads", "nails"}
     assert "Unknown sounds" in (tmp_path / "rep" / "report.md").read_text()
     # the full model reports how often it refuses known bottles
     _, out = _avg("eval-offline", "-d", d, "--audio-only", "--json")
-    assert "held_out" not in _json(out)["unknown"]
+    assert "held_out" not in cli_json(out)["unknown"]
 
 
 @pytest.mark.parametrize(
@@ -124,7 +125,7 @@ def test_hold_out_trains_without_the_contents_and_eval_reports_unknown(
 def test_hold_out_refusals(tiny: Dataset, args: list[str], needle: str) -> None:
     r = runner.invoke(app, [args[0], "-d", str(tiny.root), *args[1:]])
     assert r.exit_code != 0
-    assert needle in _one_error_line(r.output)
+    assert needle in one_error_line(r.output)
 
 
 def test_hold_out_of_a_model_trained_on_everything_is_refused(tiny: Dataset) -> None:
@@ -133,7 +134,7 @@ def test_hold_out_of_a_model_trained_on_everything_is_refused(tiny: Dataset) -> 
     args = ["eval-offline", "-d", d, "--audio-only", "--hold-out", "rice"]
     r = runner.invoke(app, [*args, "--model", "everything"])
     assert r.exit_code != 0
-    assert "trained every contents" in _one_error_line(r.output)
+    assert "trained every contents" in one_error_line(r.output)
 
 
 # -- the task --------------------------------------------------------------------------------
