@@ -20,7 +20,9 @@ from avgcli.cli.main import app
 from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
-from tests.test_audio_data import CLASSES, _json, _one_error_line, burst_clip, make_dataset
+from tests.test_audio_data import CLASSES, burst_clip, make_dataset
+
+from .helpers import cli_json, one_error_line
 
 runner = CliRunner()
 SR_TEST = 16000
@@ -34,7 +36,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
 def _train(ds: Path, *args: str) -> dict:
     r = runner.invoke(app, ["train-audio", "-d", str(ds), "--json", *args])
     assert r.exit_code == 0, r.output
-    return _json(r.stdout)
+    return cli_json(r.stdout)
 
 
 def _weights(folder: str) -> dict[str, torch.Tensor]:
@@ -152,7 +154,7 @@ def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
         ],
     )
     assert r.exit_code == 0, r.output
-    out = _json(r.stdout)
+    out = cli_json(r.stdout)
     assert out["report_dir"] == str(tmp_path / "rep")
     rows = out["table1"]["rows"]
     assert set(rows) == {"beads", "nails", "rice"}
@@ -189,7 +191,7 @@ def test_eval_offline_table1_and_report(tiny: Dataset, tmp_path: Path) -> None:
 def test_bad_input(tiny: Dataset, args: list[str], code: int, needle: str) -> None:
     r = runner.invoke(app, [args[0], "-d", str(tiny.root), *args[1:]])
     assert r.exit_code == code
-    assert needle in _one_error_line(r.output)
+    assert needle in one_error_line(r.output)
 
 
 def test_unknown_and_damaged_model_folders(tmp_path: Path) -> None:
@@ -205,7 +207,7 @@ def test_unknown_and_damaged_model_folders(tmp_path: Path) -> None:
 
 def test_train_without_table_is_one_line(paper_ds: Dataset) -> None:
     r = runner.invoke(app, ["train-audio", "-d", str(paper_ds.root)])
-    assert r.exit_code == 2 and "build-dataset" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "build-dataset" in one_error_line(r.output)
 
 
 @pytest.mark.slow
@@ -234,7 +236,7 @@ def test_ddp_two_cpu_processes(tiny: Dataset) -> None:
     ]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert p.returncode == 0, p.stderr[-3000:]
-    out = _json(p.stdout)
+    out = cli_json(p.stdout)
     assert Path(out["model_dir"]).name == "ddp"
     assert "ddp" in Dataset.open(tiny.root).manifest.models
     AudioClassifier.load(out["model_dir"])
