@@ -92,28 +92,6 @@ def test_a_model_of_another_size_or_without_bottle_and_bowl_is_refused() -> None
     check_fits(net.cfg, ["bottle", "bowl", "can"], 64, Path("m"))  # clutter may differ
 
 
-def test_detection_scale_weights_the_detection_loss_and_nothing_else() -> None:
-    """``detection_scale`` multiplies the detection term only; 1 is the loss as it always was."""
-    from avgcli.grounding.train import TrainSettings, TrainStep
-
-    net = _net().train()
-    g = torch.Generator().manual_seed(0)
-    xy = torch.rand(2, 3, 2, generator=g) * 40
-    batch = (torch.rand(2, 3, 64, 64, generator=g), torch.cat([xy, xy + 12], -1),
-             torch.tensor([[0, 1, 2], [0, 0, 3]]), torch.ones(2, 3, dtype=torch.bool),
-             torch.randint(2, 12, (4, 5), generator=g), torch.full((4,), 5),
-             torch.tensor([0, 0, 1, 1]), torch.rand(4, 3, generator=g) > 0.5,
-             torch.tensor([1, 1, 0, 0]), torch.tensor([-1, 2, -1, 0]))  # fmt: skip
-    losses = {}
-    for scale in (1.0, 3.0):
-        torch.manual_seed(5)  # the same jitter and decoys
-        losses[scale] = TrainStep(net, TrainSettings(detection_scale=scale))(*batch)
-    (l1, parts), (l3, _) = losses[1.0], losses[3.0]
-    assert float(l3 - l1) == pytest.approx(2.0 * parts["det"] / 10.0, rel=1e-4)
-    rest = 4.0 * (parts["target"] + parts["dest"]) + 0.5 * parts["landmark"]
-    assert float(l1) == pytest.approx(parts["det"] / 10.0 + rest, rel=1e-4)
-
-
 # -- the command -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory: pytest.TempPathFactory) -> Dataset:

@@ -74,7 +74,6 @@ class TrainSettings:
     width: float | None = None
     n_anchors: int = 3
     grounding_weight: float = 1.0
-    detection_scale: float = 1.0  # multiplies the detection loss's weight of 1/10
     jitter_px: float = 2.0
     decoy_rate: float = 0.5
     landmark_weight: float = 0.5
@@ -128,8 +127,7 @@ class TrainStep(nn.Module):
             F.binary_cross_entropy_with_logits(s[..., 1], dest_t, reduction="none") * valid
         ).sum() / valid.sum().clamp(min=1)
         l_lm = landmark_attention_loss(beta, boxes, img_index, landmark, valid, self.net.size)
-        loss = l_det / 10.0 * self.settings.detection_scale
-        loss = loss + self.settings.grounding_weight * 4.0 * (l_tgt + l_dst)
+        loss = l_det / 10.0 + self.settings.grounding_weight * 4.0 * (l_tgt + l_dst)
         loss = loss + self.settings.landmark_weight * l_lm
         parts = {
             "det": float(l_det.detach()),

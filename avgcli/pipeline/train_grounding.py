@@ -213,7 +213,6 @@ def _train_once(
         settings.warmup_steps = FINETUNE["warmup_steps"]
         settings.freeze = cfg.freeze or FINETUNE["freeze"]
         settings.steps = FINETUNE["steps"] if cfg.epochs is None else None
-        settings.detection_scale = FINETUNE.get("detection_scale", 1.0)
     if cfg.lr is not None:
         settings.lr = cfg.lr
     if cfg.steps is not None:
