@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,6 +11,8 @@ import pytest
 
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.init import run_init
+
+from .helpers import cli_json
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "datasets" / "paper"
@@ -52,8 +53,7 @@ def avg(*args: str) -> dict[str, Any]:
 
     result = CliRunner().invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output
-    out = result.stdout
-    return json.loads(out[out.index("{") :])
+    return cli_json(result.stdout)
 
 
 @pytest.fixture(scope="session")

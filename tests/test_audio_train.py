@@ -20,9 +20,8 @@ from avgcli.cli.main import app
 from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.train_audio import TrainAudioConfig, run_train_audio
+from tests.helpers import cli_json, one_error_line
 from tests.test_audio_data import CLASSES, burst_clip, make_dataset
-
-from .helpers import cli_json, one_error_line
 
 runner = CliRunner()
 SR_TEST = 16000

@@ -29,9 +29,8 @@ from avgcli.manifest.paper import paper_manifest
 from avgcli.manifest.schema import SPLITS
 from avgcli.pipeline.init import run_init
 from avgcli.seeding import stable_seed
+from tests.helpers import cli_json, toy_scenes
 from tests.test_coco import cvat_form
-
-from .helpers import cli_json, toy_scenes
 
 pytest.importorskip("pycocotools", reason="install pycocotools (a core dependency of avg)")
 runner = CliRunner()

@@ -8,7 +8,6 @@ The tests that need rerun-sdk skip visibly without it (install '.[view]').
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -23,22 +22,14 @@ from avgcli.task.trace import Trace, read_trace
 from avgcli.view import draw
 from avgcli.view import paths as P
 
+from .helpers import cli_json, one_error_line
+
 runner = CliRunner()
 REASON = "install '.[view]'"
 
 
 def need_rerun() -> Any:
     return pytest.importorskip("rerun", reason=REASON)
-
-
-def _one_error_line(out: str) -> str:
-    lines = [ln for ln in out.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, out
-    return lines[0]
-
-
-def _json(out: str) -> dict[str, Any]:
-    return json.loads(out[out.index("{") :])
 
 
 # -- without rerun: one line, exit 2, nothing run --------------------------------------------
@@ -67,7 +58,7 @@ def test_without_rerun_the_flags_say_what_to_install(
     ):
         r = runner.invoke(app, args)
         assert r.exit_code == 2, (args, r.output)
-        line = _one_error_line(r.output)
+        line = one_error_line(r.output)
         assert "rerun-sdk" in line and "pip install -e '.[view]'" in line
     assert not rrd.exists() and not (paper_ds.root / "traces").exists()
     assert not (paper_ds.root / "raw").exists()  # record ran nothing
@@ -160,7 +151,7 @@ def _summary(path: Path) -> dict[str, Any]:
 def _avg(*args: str) -> dict[str, Any]:
     r = runner.invoke(app, [*args, "--json"])
     assert r.exit_code == 0, r.output
-    return _json(r.stdout)
+    return cli_json(r.stdout)
 
 
 @pytest.fixture(scope="module")
@@ -397,12 +388,12 @@ def test_bad_view_flags_are_one_line_exit_2(
     r = runner.invoke(app, ["run-task", "-d", str(paper_ds.root), "--scene", "1",
                             "--episodes", "1", *args])  # fmt: skip
     assert r.exit_code == 2, r.output
-    assert needle in _one_error_line(r.output)
+    assert needle in one_error_line(r.output)
     assert not (paper_ds.root / "traces").exists()
 
 
 def test_view_refuses_a_folder_without_a_trace(tmp_path: Path) -> None:
     r = runner.invoke(app, ["view", str(tmp_path)])
-    assert r.exit_code == 2 and "trace.jsonl" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "trace.jsonl" in one_error_line(r.output)
     r = runner.invoke(app, ["view", str(tmp_path / "none")])
-    assert r.exit_code == 2 and "no trace folder" in _one_error_line(r.output)
+    assert r.exit_code == 2 and "no trace folder" in one_error_line(r.output)
