@@ -163,6 +163,30 @@ def test_thresholds_are_set_on_val_and_stored(toy: Dataset, trained: dict) -> No
     assert net.cfg.min_detection == thr["min_detection"]
 
 
+def test_thresholds_are_chosen_under_the_rule_eval_offline_applies(
+    toy: Dataset, trained: dict, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The validation TRA the threshold choice reports for a pair is the TRA that
+    ``eval-offline`` then measures with that pair (relation and bowl-word checks included), so
+    the pair it keeps is the best one for the rule that is applied."""
+    import dataclasses
+
+    from avgcli.grounding import thresholds
+    from avgcli.grounding.evaluate import evaluate_split
+    from avgcli.grounding.train import load_model
+
+    net, vocab = load_model(Path(trained["model_dir"]))
+    for det, tgt in [(0.15, 0.3), (0.5, 0.5), (0.6, 0.7)]:
+        monkeypatch.setattr(thresholds, "DETECTION_GRID", (det,))
+        monkeypatch.setattr(thresholds, "TARGET_GRID", (tgt,))
+        chosen = thresholds.calibrate_thresholds(toy, net, vocab, "val")
+        assert (chosen["min_detection"], chosen["target_threshold"]) == (det, tgt)
+        net.cfg = dataclasses.replace(net.cfg, min_detection=det, target_threshold=tgt)
+        measured = evaluate_split(toy, net, vocab, split="val")["tra_all"]
+        assert chosen["tra"] == pytest.approx(measured)
+    assert chosen["instructions"] > 0
+
+
 def test_a_run_under_the_floor_is_retried_then_refused(toy: Dataset) -> None:
     """A collapsed run (validation TRA under --min-val-tra) is kept but never made active; it
     is trained again with another seed, and when that falls short too the step fails (exit 4)

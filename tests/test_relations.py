@@ -109,3 +109,31 @@ def test_select_with_a_bowl_word_overrules_the_destination_score() -> None:
     assert plain == 2
     _, checked = select(scores, probs, classes, True, bowl_word=("left", "position", None, []))
     assert checked == 1
+
+
+def test_the_thresholds_are_chosen_under_the_relation_check() -> None:
+    """After training the thresholds are scored under the selection eval-offline applies: a
+    relational reference whose network choice is the wrong bottle, but whose geometry picks
+    the right one, counts as right at every pair (without the check it would count as wrong
+    at every pair, and the choice would be made for a rule that is never run)."""
+    import numpy as np
+
+    from avgcli.grounding.model import GroundingConfig
+    from avgcli.grounding.parse import ParsedInstruction
+    from avgcli.grounding.thresholds import DETECTION_GRID, TARGET_GRID, grid_tra
+
+    classes = ["bottle", "bowl", "box"]
+    boxes = torch.tensor([_bottle(170, 112), _bottle(70, 115), BOX])
+    scores = SceneScores(boxes=boxes, det_scores=torch.tensor([0.9, 0.9, 0.8]),
+                         classes=torch.tensor([0, 0, 2]),
+                         probs=[torch.tensor([[0.95, 0.0], [0.6, 0.0], [0.0, 0.0]])])  # fmt: skip
+    parsed = ParsedInstruction(text="Find the bottle left of the box.", type="exploratory",
+                               relation="left of", landmark="box")  # fmt: skip
+    cfg = GroundingConfig(vocab_size=4, classes=classes, anchors=[[16.0, 16.0]])
+    rgb = np.zeros((256, 256, 3), np.uint8)
+    item = (scores, 0, parsed, rgb, boxes, [1], None)
+    grid = grid_tra([item], cfg, [])
+    assert set(grid) == {(d, t) for d in DETECTION_GRID for t in TARGET_GRID}
+    assert all(v == 1.0 for v in grid.values())
+    refused = (scores, 0, None, rgb, boxes, [1], None)  # a sentence the parse refused: a miss
+    assert set(grid_tra([item, refused], cfg, []).values()) == {0.5}

@@ -20,7 +20,7 @@ import torch
 
 from avgcli.annotations.cocoeval import coco_map
 from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
-from avgcli.grounding.infer import SceneScores, score_scenes, select
+from avgcli.grounding.infer import SceneScores, score_scenes, select_parsed
 from avgcli.grounding.model import GroundingNet
 from avgcli.grounding.parse import InstructionRefused, bowl_colours, parse_instruction
 from avgcli.grounding.tra import reference_right
@@ -110,23 +110,8 @@ def evaluate_split(
                 if p is None:  # refused: nothing grounded, a miss
                     picked[i] = ([], None)
                     continue
-                cands, dest = select(
-                    sc,
-                    sc.probs[j],
-                    classes,
-                    p.destination is not None,
-                    p.relation is not None,
-                    threshold=net.cfg.target_threshold,
-                    min_detection=net.cfg.min_detection,
-                    relation=(p.relation, p.landmark)
-                    if relations and p.relation and p.landmark
-                    else None,
-                    width=float(net.cfg.image_size),
-                    bowl_word=(p.destination, p.destination_kind,
-                               scenes.images[s].permute(1, 2, 0).numpy(), colours)
-                    if relations and p.destination and p.destination_kind
-                    else None,
-                )  # fmt: skip
+                rgb = scenes.images[s].permute(1, 2, 0).numpy()
+                cands, dest = select_parsed(sc, j, p, net.cfg, rgb, colours, relations)
                 picked[i] = (cands, dest)
                 ok[i] = instruction_correct(
                     sc,

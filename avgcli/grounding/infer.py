@@ -22,7 +22,7 @@ from avgcli import compute
 from avgcli.errors import UsageError
 from avgcli.grounding.data import encode_texts, to_float
 from avgcli.grounding.head import SCORE_THRESHOLD, Detections, above, detect
-from avgcli.grounding.model import GroundingNet
+from avgcli.grounding.model import GroundingConfig, GroundingNet
 from avgcli.grounding.parse import ParsedInstruction, bowl_colours, parse_instruction
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.schema import Manifest
@@ -197,6 +197,41 @@ def select(
     return cands, dest
 
 
+def select_parsed(
+    scores: SceneScores,
+    j: int,
+    parsed: ParsedInstruction,
+    cfg: GroundingConfig,
+    rgb: np.ndarray | None,
+    colours: list[str],
+    relations: bool = True,
+    threshold: float | None = None,
+    min_detection: float | None = None,
+) -> tuple[list[int], int | None]:
+    """:func:`select` for expression ``j`` of a scored scene and its parse, as every caller
+    runs it (the closed loop, ``eval-offline`` and the threshold choice after training, so
+    that the thresholds are chosen for the rule that is then applied): the model's thresholds
+    unless ``threshold`` / ``min_detection`` override them, the relation and bowl-word checks
+    on the detected boxes where ``relations`` (``rgb`` the scene's ``(H, W, 3)`` image for the
+    bowl colours; without it a colour word is left to the destination score)."""
+    return select(
+        scores,
+        scores.probs[j],
+        cfg.classes,
+        wants_destination=parsed.destination is not None,
+        single=parsed.relation is not None,
+        threshold=cfg.target_threshold if threshold is None else threshold,
+        min_detection=cfg.min_detection if min_detection is None else min_detection,
+        relation=(parsed.relation, parsed.landmark)
+        if relations and parsed.relation and parsed.landmark
+        else None,
+        width=float(cfg.image_size),
+        bowl_word=(parsed.destination, parsed.destination_kind, rgb, colours)
+        if relations and parsed.destination and parsed.destination_kind
+        else None,
+    )
+
+
 def absent_message(
     rgb: np.ndarray,
     scores: SceneScores,
@@ -344,23 +379,9 @@ class Grounder:
         (the scene's image, for the bowl colours) it also says what the sentence names that
         the scene does not show (:func:`absent_message`)."""
         probs = scores.probs[j]
-        cands, dest = select(
-            scores,
-            probs,
-            self.net.cfg.classes,
-            wants_destination=parsed.destination is not None,
-            single=parsed.relation is not None,
-            threshold=self.net.cfg.target_threshold,
-            min_detection=self.net.cfg.min_detection,
-            relation=(parsed.relation, parsed.landmark)
-            if self.relations and parsed.relation and parsed.landmark
-            else None,
-            width=float(self.net.cfg.image_size),
-            bowl_word=(parsed.destination, parsed.destination_kind, rgb,
-                       bowl_colours(self.manifest))
-            if self.relations and parsed.destination and parsed.destination_kind
-            else None,
-        )  # fmt: skip
+        cands, dest = select_parsed(
+            scores, j, parsed, self.net.cfg, rgb, bowl_colours(self.manifest), self.relations
+        )
         att = scores.attention[j] if scores.attention is not None else None
         classes = self.net.cfg.classes
         sure = (scores.det_scores >= self.net.cfg.min_detection).nonzero().flatten().tolist()

@@ -9,8 +9,10 @@ boxes, does not notice. How confident a trained head is differs from run to run 
 augmentation, the CPU's arithmetic): a fixed 0.5 turned a run whose boxes were right into one
 that missed a third of the targets. So after training the two thresholds are chosen on the
 validation split: the pair of :data:`DETECTION_GRID` x :data:`TARGET_GRID` with the highest
-validation TRA, ties broken towards 0.5 (the prior default). They are stored in the model's
-``config.json``; the test split plays no part.
+validation TRA, ties broken towards 0.5 (the prior default), under the same selection that
+``eval-offline`` and the closed loop then run (:func:`avgcli.grounding.infer.select_parsed`: a
+relational reference checked on the boxes, the bowl word by hue or position). They are stored
+in the model's ``config.json``; the test split plays no part.
 """
 
 from __future__ import annotations
@@ -19,17 +21,50 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
+import torch
 
 from avgcli.grounding.data import load_instructions, load_scenes
-from avgcli.grounding.infer import score_scenes, select
-from avgcli.grounding.model import GroundingNet
-from avgcli.grounding.parse import InstructionRefused, parse_instruction
+from avgcli.grounding.infer import SceneScores, score_scenes, select_parsed
+from avgcli.grounding.model import GroundingConfig, GroundingNet
+from avgcli.grounding.parse import (
+    InstructionRefused,
+    ParsedInstruction,
+    bowl_colours,
+    parse_instruction,
+)
 from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
 
 DETECTION_GRID = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 TARGET_GRID = (0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+#: One validation instruction, scored: ``(scores, expression index, parse or None when
+#: refused, the scene's (H, W, 3) image, true boxes (T, 4), referred true indices, true
+#: destination index or None)``.
+Item = tuple[SceneScores, int, ParsedInstruction | None, np.ndarray, torch.Tensor, list[int],
+             int | None]  # fmt: skip
+
+
+def grid_tra(
+    items: list[Item], cfg: GroundingConfig, colours: list[str]
+) -> dict[tuple[float, float], float]:
+    """TRA (a fraction; a refused sentence counts as a miss) of every pair of
+    :data:`DETECTION_GRID` x :data:`TARGET_GRID` on ``items``, under the selection that is
+    applied later (:func:`~avgcli.grounding.infer.select_parsed`)."""
+
+    def tra(det: float, tgt: float) -> float:
+        ok = 0
+        for sc, j, p, rgb, gt, referred, gd in items:
+            if p is None:
+                continue
+            cands, dest = select_parsed(sc, j, p, cfg, rgb, colours,
+                                        threshold=tgt, min_detection=det)  # fmt: skip
+            ok += reference_right(sc.boxes, cands, dest, gt, referred, gd)
+        return ok / len(items)
+
+    return {(d, t): tra(d, t) for d in DETECTION_GRID for t in TARGET_GRID}
 
 
 def calibrate_thresholds(
@@ -46,7 +81,8 @@ def calibrate_thresholds(
     per_scene: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(instr.scene.tolist()):
         per_scene[s].append(i)
-    items = []  # (scores, probs, parsed, true boxes, referred, true destination)
+    colours = bowl_colours(ds.manifest)
+    items: list[Item] = []
     S = len(scenes.scene_ids)
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
@@ -60,23 +96,13 @@ def calibrate_thresholds(
                     p = None
                 gd = int(instr.dest[i])
                 referred = instr.target[i][:n].nonzero().flatten().tolist()
-                items.append((sc, sc.probs[j], p, scenes.boxes[s][:n], referred,
+                rgb = scenes.images[s].permute(1, 2, 0).numpy()
+                items.append((sc, j, p, rgb, scenes.boxes[s][:n], referred,
                               gd if gd >= 0 else None))  # fmt: skip
     if not items:
         return {"min_detection": 0.5, "target_threshold": 0.5, "tra": None,
                 "tra_at_default": None, "instructions": 0}  # fmt: skip
-
-    def tra(det: float, tgt: float) -> float:
-        ok = 0
-        for sc, probs, p, gt, referred, gd in items:
-            if p is None:
-                continue
-            cands, dest = select(sc, probs, classes, p.destination is not None,
-                                 p.relation is not None, threshold=tgt, min_detection=det)
-            ok += reference_right(sc.boxes, cands, dest, gt, referred, gd)
-        return ok / len(items)
-
-    grid = {(d, t): tra(d, t) for d in DETECTION_GRID for t in TARGET_GRID}
+    grid = grid_tra(items, net.cfg, colours)
     best = max(grid.values())
     # the best TRA; among equals the pair nearest the prior default (0.5, 0.5)
     d, t = min((k for k, v in grid.items() if np.isclose(v, best)),
