@@ -137,3 +137,23 @@ def test_the_thresholds_are_chosen_under_the_relation_check() -> None:
     assert all(v == 1.0 for v in grid.values())
     refused = (scores, 0, None, rgb, boxes, [1], None)  # a sentence the parse refused: a miss
     assert set(grid_tra([item, refused], cfg, []).values()) == {0.5}
+
+
+def test_the_relation_check_keeps_partly_hidden_bottles_under_a_high_detection_floor() -> None:
+    """A bottle on or beside a landmark scores lower (partly hidden); where the model's own
+    detection floor is high, the relation check still chooses among bottles down to
+    RELATION_FLOOR, and never below it."""
+    from avgcli.grounding.infer import RELATION_FLOOR
+
+    classes = ["bottle", "bowl", "box"]
+    boxes = torch.tensor([_bottle(170, 112), _bottle(70, 115), BOX])
+    probs = torch.tensor([[0.95, 0.0], [0.6, 0.0], [0.0, 0.0]])
+    for hidden, picked in [(RELATION_FLOOR + 0.05, [1]), (RELATION_FLOOR - 0.1, [0])]:
+        scores = SceneScores(boxes=boxes, det_scores=torch.tensor([0.95, hidden, 0.8]),
+                             classes=torch.tensor([0, 0, 2]), probs=[])  # fmt: skip
+        cands, _ = select(scores, probs, classes, False, single=True, min_detection=0.85,
+                          relation=("left of", "box"))  # fmt: skip
+        assert cands == picked
+        # without the relation check the floor is the model's own: the left bottle is not seen
+        plain, _ = select(scores, probs, classes, False, single=True, min_detection=0.85)
+        assert plain == [0]

@@ -31,6 +31,11 @@ from avgcli.manifest.schema import Manifest
 #: selection (see :func:`select`).
 MIN_DETECTION = 0.5
 
+#: The relation check chooses among the bottles scoring at least this (or the model's own
+#: ``min_detection`` where that is lower): a bottle on or behind a landmark is partly hidden
+#: and scores lower, and the geometry, not the score, is what tells it from clutter there.
+RELATION_FLOOR = 0.5
+
 
 @dataclass
 class GroundedObject:
@@ -161,7 +166,8 @@ def select(
     refers to one bottle by a relation ("the bottle on the banana"), so only the best one is
     returned. ``relation`` ``(word, landmark class)``: that one is the best-scored bottle
     whose box fits the relation to the landmark's most confident box
-    (:mod:`avgcli.grounding.relations`), where one fits; ``width``: the image's, pixels.
+    (:mod:`avgcli.grounding.relations`), where one fits, among the bottles scoring at least
+    :data:`RELATION_FLOOR` (or ``min_detection`` where lower); ``width``: the image's, pixels.
     ``bowl_word`` ``(word, kind, rgb, colour words)``: the destination is the bowl the word
     picks out by hue or by position, where it can tell (:func:`relations.pick_destination`)."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
@@ -177,7 +183,10 @@ def select(
 
         lm = (scores.classes == classes.index(relation[1])).nonzero().flatten().tolist()
         lm_box = boxes[max(lm, key=lambda i: float(scores.det_scores[i]))] if lm else None
-        hit = pick_related(ranked, boxes, lm_box, relation[0], width)
+        floor = min(min_detection, RELATION_FLOOR)
+        pool = ((scores.classes == bottle) & (scores.det_scores >= floor)).nonzero()
+        pool_ranked = sorted(pool.flatten().tolist(), key=lambda i: -float(probs[i, 0]))
+        hit = pick_related(pool_ranked, boxes, lm_box, relation[0], width)
         if hit is not None:
             cands = [hit]
     dest = None

@@ -36,8 +36,11 @@ from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
 
-DETECTION_GRID = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
-TARGET_GRID = (0.3, 0.4, 0.5, 0.6, 0.7)
+#: From 0.15 (a weakly trained head) to 0.9: a well-trained head puts true bottles above 0.9
+#: and clutter taken for a bottle mostly under it, so the old grid's top (0.6) was where a
+#: demo model's choice stopped (docs/grounding.md).
+DETECTION_GRID = tuple(round(0.15 + 0.05 * k, 2) for k in range(16))
+TARGET_GRID = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 
 #: One validation instruction, scored: ``(scores, expression index, parse or None when
