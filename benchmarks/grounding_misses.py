@@ -8,9 +8,11 @@ scene type, counts the wrong instructions and the reasons (an instruction can ha
 
 * ``missed, undetected``: a referred bottle has no detection that is right for it (centre
   inside, IoU >= 0.5) at any score;
-* ``missed, weak``: it has one, but scoring under the selection's ``MIN_DETECTION`` (0.5);
+* ``missed, weak``: it has one, but scoring under the model's detection floor
+  (``min_detection`` in its ``config.json``, chosen on the validation split);
 * ``missed, other class``: it has one, but of another class (a marker, a cup, ...);
-* ``missed, low target``: it has a sure bottle detection whose target score is under 0.5;
+* ``missed, low target``: it has a sure bottle detection whose target score is at most the
+  model's ``target_threshold``;
 * ``missed, outranked``: its target score passes, but a relational reference keeps only the
   best-scoring bottle and that was another;
 * ``extra``: a candidate that is right for no referred bottle (a look-alike, a second box, or
@@ -39,7 +41,9 @@ REASONS = ("missed, undetected", "missed, weak", "missed, other class", "missed,
 class _Misses:
     """An ``evaluate_split`` observer that sorts the wrong instructions by reason."""
 
-    def __init__(self) -> None:
+    def __init__(self, min_detection: float, target_threshold: float) -> None:
+        self.min_detection = min_detection
+        self.target_threshold = target_threshold
         self.n: Counter[int] = Counter()
         self.wrong: Counter[int] = Counter()
         self.reasons: Counter[tuple[int, str]] = Counter()
@@ -50,8 +54,6 @@ class _Misses:
     def on_instruction(self, scenes: Any, s: int, instr: Any, i: int, sc: Any,
                        cands: list[int], dest: int | None, ok: bool) -> None:
         from avgcli.grounding.boxes import box_iou, box_right
-        from avgcli.grounding.infer import MIN_DETECTION
-
         st = scenes.scene_types[s]
         self.n[st] += 1
         if ok:
@@ -80,10 +82,12 @@ class _Misses:
             if int(sc.classes[j]) != 0:
                 why.add("missed, other class")
                 self.taken_for[int(sc.classes[j])] += 1
-            elif float(sc.det_scores[j]) < MIN_DETECTION:
+            elif float(sc.det_scores[j]) < self.min_detection:
                 why.add("missed, weak")
+            elif float(probs[j, 0]) <= self.target_threshold:
+                why.add("missed, low target")
             else:
-                why.add("missed, low target" if float(probs[j, 0]) <= 0.5 else "missed, outranked")
+                why.add("missed, outranked")
         for c in cands:
             if right is not None and not any(bool(right[c, r]) for r in referred):
                 why.add("extra")
@@ -115,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     ds = Dataset.open(args.dataset)
     net, vocab = load_model(model_dir(ds, "grounding", args.grounding_model, "--grounding-model"))
-    misses = _Misses()
+    misses = _Misses(net.cfg.min_detection, net.cfg.target_threshold)
+    print(f"thresholds: detection {net.cfg.min_detection}, target {net.cfg.target_threshold}")
     evaluate_split(ds, net.eval(), vocab, args.split, observer=misses)
     print("| scene type | instructions | wrong | " + " | ".join(REASONS) + " |")
     print("|---" * (3 + len(REASONS)) + "|")
