@@ -157,3 +157,23 @@ def test_the_relation_check_keeps_partly_hidden_bottles_under_a_high_detection_f
         # without the relation check the floor is the model's own: the left bottle is not seen
         plain, _ = select(scores, probs, classes, False, single=True, min_detection=0.85)
         assert plain == [0]
+
+
+def test_the_array_hue_is_colorsys_hue_to_the_bit() -> None:
+    """The bowl check's hue of a pixel array is the one colorsys gives pixel by pixel."""
+    import colorsys
+
+    import numpy as np
+
+    from avgcli.grounding.colour import box_hue, chromatic_hues
+
+    rng = np.random.default_rng(0)
+    px = rng.integers(0, 256, (5000, 3)).astype(np.float64) / 255.0
+    px = px[px.max(axis=1) > px.min(axis=1)]
+    want = np.array([colorsys.rgb_to_hsv(*p)[0] for p in px])
+    assert np.array_equal(chromatic_hues(px), want)
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[10:30, 10:30] = (34, 80, 205)  # the reference blue
+    hue = box_hue(img, (10.0, 10.0, 30.0, 30.0))
+    blue = 360.0 * colorsys.rgb_to_hsv(34 / 255, 80 / 255, 205 / 255)[0]
+    assert hue is not None and abs(hue - blue) < 1e-9

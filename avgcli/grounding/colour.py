@@ -44,6 +44,18 @@ def _hue_gap(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
+def chromatic_hues(rgb: np.ndarray) -> np.ndarray:
+    """HSV hue in [0, 1) of ``(N, 3)`` float RGB pixels in [0, 1], each with max > min: the
+    formula of :func:`colorsys.rgb_to_hsv`, the same operations in the same order, over the
+    whole array (a per-pixel Python loop made a bowl check milliseconds long)."""
+    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    maxc, minc = rgb.max(axis=1), rgb.min(axis=1)
+    rangec = maxc - minc
+    rc, gc, bc = (maxc - r) / rangec, (maxc - g) / rangec, (maxc - b) / rangec
+    h = np.where(r == maxc, bc - gc, np.where(g == maxc, 2.0 + rc - bc, 4.0 + gc - rc))
+    return np.mod(h / 6.0, 1.0)
+
+
 def box_hue(rgb: np.ndarray, box: tuple[float, float, float, float]) -> float | None:
     """Circular mean hue (degrees) of the coloured pixels in the central 60 % of ``box``.
 
@@ -62,7 +74,7 @@ def box_hue(rgb: np.ndarray, box: tuple[float, float, float, float]) -> float | 
     ok = (sat >= MIN_SATURATION) & (mx >= MIN_VALUE)
     if ok.mean() < MIN_COLOURED:
         return None
-    hues = np.array([colorsys.rgb_to_hsv(*p)[0] for p in patch[ok]]) * 2 * np.pi
+    hues = chromatic_hues(patch[ok]) * 2 * np.pi
     return float(np.degrees(np.arctan2(np.sin(hues).mean(), np.cos(hues).mean())) % 360.0)
 
 

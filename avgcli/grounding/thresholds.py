@@ -36,9 +36,10 @@ from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset
 
-#: From 0.15 (a weakly trained head) to 0.9: a well-trained head puts true bottles above 0.9
-#: and clutter taken for a bottle mostly under it, so the old grid's top (0.6) was where a
-#: demo model's choice stopped (docs/grounding.md).
+#: From 0.15 (a weakly trained head) to 0.9: on the look it was trained for, a trained head
+#: scores most true bottles above 0.9 and the clutter it takes for a bottle between 0.6 and
+#: 0.9, so a grid that stopped at 0.6 held the demo model's choice at its edge
+#: (docs/grounding.md).
 DETECTION_GRID = tuple(round(0.15 + 0.05 * k, 2) for k in range(16))
 TARGET_GRID = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
@@ -57,14 +58,22 @@ def grid_tra(
     :data:`DETECTION_GRID` x :data:`TARGET_GRID` on ``items``, under the selection that is
     applied later (:func:`~avgcli.grounding.infer.select_parsed`)."""
 
+    # The selection depends on the detection floor only through which boxes pass it (the
+    # relation check's own floor included, RELATION_FLOOR): neighbouring floors that pass the
+    # same boxes give the same answer, so each (item, boxes passing, target) is judged once.
+    judged: dict[tuple[int, bytes, float], bool] = {}
+
     def tra(det: float, tgt: float) -> float:
         ok = 0
-        for sc, j, p, rgb, gt, referred, gd in items:
+        for k, (sc, j, p, rgb, gt, referred, gd) in enumerate(items):
             if p is None:
                 continue
-            cands, dest = select_parsed(sc, j, p, cfg, rgb, colours,
-                                        threshold=tgt, min_detection=det)  # fmt: skip
-            ok += reference_right(sc.boxes, cands, dest, gt, referred, gd)
+            key = (k, (sc.det_scores >= det).numpy().tobytes(), tgt)
+            if key not in judged:
+                cands, dest = select_parsed(sc, j, p, cfg, rgb, colours,
+                                            threshold=tgt, min_detection=det)  # fmt: skip
+                judged[key] = reference_right(sc.boxes, cands, dest, gt, referred, gd)
+            ok += judged[key]
         return ok / len(items)
 
     return {(d, t): tra(d, t) for d in DETECTION_GRID for t in TARGET_GRID}
