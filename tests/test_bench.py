@@ -253,6 +253,32 @@ def test_replay_draws_by_bottle_and_action_not_by_call_order(paper_ds: Any) -> N
     assert all(two[k] == one[k] for k in two)
 
 
+def test_replay_serves_the_same_samples_from_its_clip_cache(paper_ds: Any) -> None:
+    """A clip heard again comes from memory: the samples equal a fresh decode, each call gets
+    its own copy, and the cache stays within its budget (evicting the oldest)."""
+    import soundfile as sf
+
+    from avgcli.drivers.replay import ReplayDriver
+
+    avg("record", "-d", str(paper_ds.root), "--object", "pill", "--takes", "3")
+    rels = sorted({r for pool in ReplayDriver({"dataset": str(paper_ds.root), "split": "all"})
+                   .pools().values() for r in pool})[:6]  # fmt: skip
+    one = sf.read(paper_ds.path(rels[0]), dtype="float32")[0]
+    budget = 2.5 * one.nbytes / 2**20  # room for two clips
+    d = ReplayDriver({"dataset": str(paper_ds.root), "split": "all", "clip_cache_mb": budget})
+    first, sr = d._decode(rels[0])
+    first[:] = 0.0  # the caller's copy; the cache keeps its own
+    again, sr2 = d._decode(rels[0])
+    assert sr == sr2 and np.array_equal(again, one) and again.dtype == np.float32
+    for rel in rels:
+        samples, _ = d._decode(rel)
+        assert np.array_equal(samples, sf.read(paper_ds.path(rel), dtype="float32")[0])
+    assert len(d._cache) == 2 and list(d._cache) == rels[-2:]
+    assert d._cache_bytes <= budget * 2**20
+    off = ReplayDriver({"dataset": str(paper_ds.root), "split": "all", "clip_cache_mb": 0})
+    assert np.array_equal(off._decode(rels[1])[0], d._decode(rels[1])[0]) and not off._cache
+
+
 @pytest.mark.slow
 def test_eval_offline_bench_is_a_larger_fresh_test_set(both: Path, tmp_path: Path) -> None:
     from avgcli.manifest.io import Dataset

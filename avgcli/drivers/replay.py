@@ -11,11 +11,14 @@ Options (``--driver-opt key=value``):
     dataset: the data set folder to serve from (required).
     split: which split's clips to serve, ``train``, ``val``, ``test`` or ``all`` (default test).
         Splits come from the audio table when it exists, else every clip is served.
+    clip_cache_mb: decoded clips kept in memory (default 512; 0: decode every time). Table III
+        runs two systems on the same clips, so each clip is decoded once, not once per hearing.
 """
 
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +55,9 @@ class ReplayDriver(Driver):
         self._held_contents: str | None = None
         self._seed = 0
         self._draws: dict[tuple[str, str], list[int]] = {}  # pool indices heard so far
+        self._cache_budget = int(float(self.options.get("clip_cache_mb", 512)) * 2**20)
+        self._cache: OrderedDict[str, tuple[np.ndarray, int]] = OrderedDict()
+        self._cache_bytes = 0
 
     # -- pools -----------------------------------------------------------------------------
     def pools(self) -> dict[tuple[str, str], list[str]]:
@@ -152,9 +158,7 @@ class ReplayDriver(Driver):
         pick = fresh[int(rng.integers(len(fresh)))]
         heard.append(pick)
         rel = pool[pick]
-        samples, sr = sf.read(self.ds.path(rel), dtype="float32", always_2d=False)
-        if samples.ndim == 2:
-            samples = samples.mean(axis=1)
+        samples, sr = self._decode(rel)
         return Clip(
             samples=samples,
             sample_rate=int(sr),
@@ -163,6 +167,24 @@ class ReplayDriver(Driver):
             duration_s=len(samples) / sr,
             meta={"contents": self._held_contents, "source": rel, "replayed": replayed},
         )
+
+    def _decode(self, rel: str) -> tuple[np.ndarray, int]:
+        """The clip at ``rel`` as mono float32 samples (a fresh copy) and its sample rate, Hz;
+        the most recently served clips stay decoded within ``clip_cache_mb``."""
+        hit = self._cache.get(rel)
+        if hit is not None:
+            self._cache.move_to_end(rel)
+            return hit[0].copy(), hit[1]
+        samples, sr = sf.read(self.ds.path(rel), dtype="float32", always_2d=False)
+        if samples.ndim == 2:
+            samples = samples.mean(axis=1)
+        if samples.nbytes <= self._cache_budget:
+            self._cache[rel] = (samples.copy(), int(sr))
+            self._cache_bytes += samples.nbytes
+            while self._cache_bytes > self._cache_budget:
+                _, (old, _sr) = self._cache.popitem(last=False)
+                self._cache_bytes -= old.nbytes
+        return samples, int(sr)
 
     def place(self, target: Target) -> None:
         if self._held is None or self._layout is None:
