@@ -82,8 +82,9 @@ beside = ( $(2) ) > $(LOGS)/$(1).log 2>&1 & pid=$$!; ( $(3) ); f=$$?; \
 # The grounding network trains and validates on scenes of the randomised look (domain
 # randomisation, docs/sim.md); the test scenes keep the default look, and --shift later
 # measures the shifted one. The scenes are recorded on both cores first, in two halves of about
-# the same length (types 5-6 have 624 training scenes each, types 1-4 324), so that the
-# grounding network, the longer of the two training steps, starts as early as it can.
+# the same length (types 5-6 have 624 training scenes each, types 1-4 324; each `avg record`
+# also pays about 2 s to start), so that the grounding network, the longer of the two training
+# steps, starts as early as it can.
 # $(call RECORD_TRAIN,TYPES) / $(call RECORD_TEST,TYPES): those scene types' splits, in turn.
 RECORD_TRAIN = for s in $(1); do $(AVG) record -d $(DEMO) --scene $$s --split train --split val \
 	--driver-opt render=random $(SCENES) || exit 1; done
@@ -107,8 +108,8 @@ demo: $(STAMP)
 	@echo "$(DEMO)" > datasets/.default  # the default data set of every command from now on
 	@mkdir -p $(LOGS)
 	@echo "== record the scenes of types 1-6 (train, val: the randomised look; test: the default)"
-	@$(call beside,scenes,$(call RECORD_TRAIN,5 6),$(call RECORD_TRAIN,1 2 3 4); \
-	  $(call RECORD_TEST,1 2 3 4 5 6))
+	@$(call beside,scenes,$(call RECORD_TRAIN,5 6) && $(call RECORD_TEST,4 5 6),\
+	  $(call RECORD_TRAIN,1 2 3 4) && $(call RECORD_TEST,1 2 3))
 	@echo "== background: record 960 audio takes, build the audio table, train-audio (paper, best), Table I"
 	@echo "== here: build the scene tables, train-grounding"
 	@$(call beside,audio,$(AUDIO_LANE),$(SCENE_LANE))
