@@ -9,7 +9,8 @@ scene type, counts the wrong instructions and the reasons (an instruction can ha
 * ``missed, undetected``: a referred bottle has no detection that is right for it (centre
   inside, IoU >= 0.5) at any score;
 * ``missed, weak``: it has one, but scoring under the model's detection floor
-  (``min_detection`` in its ``config.json``, chosen on the validation split);
+  (``min_detection`` in its ``config.json``, chosen on the validation split; for a relational
+  instruction the relation check's floor, ``RELATION_FLOOR`` where that is lower);
 * ``missed, other class``: it has one, but of another class (a marker, a cup, ...);
 * ``missed, low target``: it has a sure bottle detection whose target score is at most the
   model's ``target_threshold``;
@@ -51,6 +52,14 @@ class _Misses:
         self.extra_on: Counter[str] = Counter()  # what an extra candidate box lies on
         self._row: dict[int, int] | None = None  # instruction -> its row in its scene's probs
 
+    def _floor(self, instr: Any, i: int) -> float:
+        """The detection floor the selection applied to instruction ``i``: a relational one
+        (it names a landmark) is checked among the bottles scoring ``RELATION_FLOOR``."""
+        from avgcli.grounding.infer import RELATION_FLOOR
+
+        relational = instr.landmark is not None and int(instr.landmark[i]) >= 0
+        return min(self.min_detection, RELATION_FLOOR) if relational else self.min_detection
+
     def on_instruction(self, scenes: Any, s: int, instr: Any, i: int, sc: Any,
                        cands: list[int], dest: int | None, ok: bool) -> None:
         from avgcli.grounding.boxes import box_iou, box_right
@@ -82,7 +91,7 @@ class _Misses:
             if int(sc.classes[j]) != 0:
                 why.add("missed, other class")
                 self.taken_for[int(sc.classes[j])] += 1
-            elif float(sc.det_scores[j]) < self.min_detection:
+            elif float(sc.det_scores[j]) < self._floor(instr, i):
                 why.add("missed, weak")
             elif float(probs[j, 0]) <= self.target_threshold:
                 why.add("missed, low target")
