@@ -33,6 +33,7 @@ SCRIPTS: dict[str, list[str]] = {
     "coco_round_trip.py": ["-d", "{gds}", "--work", "{tmp}/round-trip"],
     "enrol_contents.py": ["-d", "{sds}", "--contents", "hawthorn", "--takes", "1",
                           "--epochs", "1"],
+    "enrol_real.py": ["-d", "{ds}", "--folds", "3", "--epochs", "1", "--json"],
     "label_efficiency.py": ["-d", "{sds}", "--work", "{tmp}/le", "--ns", "0,1", "--steps", "2",
                             "--scratch-ns", "1", "--test-scale", "1", "--test-seed", "5"],
     "audio_recipes.py": ["--dataset", "{ds}", "--variant", "paper", "--seeds", "0", "--tiny"],
@@ -155,3 +156,24 @@ def _tiny_system(folder: Path) -> Path:
         r = runner.invoke(app, [*args, "-d", str(folder)])
         assert r.exit_code == 0, r.output
     return folder
+
+
+def test_grounding_misses_judges_a_relational_instruction_by_the_relation_floor() -> None:
+    """A referred bottle under the model's floor is "weak" only under the floor the selection
+    applied: for a relational instruction that is the relation check's (RELATION_FLOOR)."""
+    import importlib.util
+    from types import SimpleNamespace
+
+    import torch
+
+    from avgcli.grounding.infer import RELATION_FLOOR
+
+    spec = importlib.util.spec_from_file_location("grounding_misses", BENCH / "grounding_misses.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    misses = mod._Misses(min_detection=0.8, target_threshold=0.9)
+    instr = SimpleNamespace(landmark=torch.tensor([-1, 2]))
+    assert misses._floor(instr, 0) == 0.8 and misses._floor(instr, 1) == RELATION_FLOOR
+    assert mod._Misses(0.3, 0.9)._floor(instr, 1) == 0.3  # a model floor under it holds
+    assert misses._floor(SimpleNamespace(landmark=None), 0) == 0.8
