@@ -181,6 +181,5 @@ def main() -> None:
         print(json.dumps(out, indent=2))
 
 
-
 if __name__ == "__main__":
     main()
