@@ -145,6 +145,11 @@ def test_ddp_two_cpu_processes(toy: Dataset) -> None:
     assert run.returncode == 0, run.stderr[-2000:]
     out = json.loads(run.stdout[run.stdout.index("{") :])
     assert out["model_dir"].endswith("ddp")
+    # two processes split each step's images: one process's schedule, not twice the batch
+    one = run_train_grounding(TrainGroundingConfig(dataset=toy.root, epochs=1, out="one-proc"))
+    assert out["steps"] == one["steps"] >= 1
+    info = json.loads((Path(out["model_dir"]) / "train.json").read_text())
+    assert info["settings"]["images_per_step"] == 16 and info["world_size"] == 2
 
 
 def test_thresholds_are_set_on_val_and_stored(toy: Dataset, trained: dict) -> None:

@@ -24,7 +24,7 @@ import math
 import random
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -306,10 +306,17 @@ def train_grounding(
         if instr.landmark is not None
         else torch.full((len(instr.texts),), -1, dtype=torch.long)
     )
-    # every rank must see the same number of steps; small data sets shrink the step
+    # One optimiser step takes images_per_step scenes in all: under torchrun each of the K
+    # ranks takes 1/K of them, so K processes run one process's schedule (its steps, batch and
+    # learning rate), each step's gradient the mean over the same images; only batch norm's
+    # statistics are per rank. Every rank sees the same number of steps; small data sets
+    # shrink the step.
     n_scenes = len({int(i) for i in instr.scene})
-    settings.images_per_step = max(1, min(settings.images_per_step, n_scenes // info.world_size))
-    steps_per_epoch = max(1, n_scenes // settings.images_per_step // info.world_size)
+    settings.images_per_step = max(1, min(settings.images_per_step, n_scenes))
+    per_rank = max(1, settings.images_per_step // info.world_size)
+    settings.images_per_step = per_rank * info.world_size
+    steps_per_epoch = max(1, n_scenes // settings.images_per_step)
+    rank_settings = replace(settings, images_per_step=per_rank)
     if settings.steps is not None:  # the fine-tuning schedule counts steps (finetune.py)
         settings.epochs = max(1, -(-settings.steps // steps_per_epoch))
     total = steps_per_epoch * settings.epochs
@@ -323,7 +330,7 @@ def train_grounding(
         streams = np.random.default_rng([settings.seed, epoch, info.rank]).integers(2**62, size=2)
         torch.manual_seed(int(streams[0]))
         gen = torch.Generator().manual_seed(int(streams[1]))
-        batches = _batches(scenes, instr, settings, rng)[info.rank :: info.world_size]
+        batches = _batches(scenes, instr, rank_settings, rng)[info.rank :: info.world_size]
         batches = batches[:steps_per_epoch]
         sums = {"loss": 0.0, "det": 0.0, "target": 0.0, "dest": 0.0, "landmark": 0.0}
         for b, (group, picks) in enumerate(batches):
