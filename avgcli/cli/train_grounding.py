@@ -83,7 +83,9 @@ def command(
     The selection's thresholds are then set on the validation split. A run whose validation
     TRA stays under --min-val-tra (a collapsed run) is kept but not made active and trained
     again with another seed (--retries); if none reaches it, exit code 4.
-    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA; no retries there).
+    Runs unchanged under torchrun (DDP: gloo on CPU, nccl on CUDA; no retries there): the
+    processes split each step's images, so `torchrun --nproc-per-node 2 -m avgcli
+    train-grounding` runs the same schedule on two cores in less time.
     """
     with handle_errors():
         cpu_settings()
