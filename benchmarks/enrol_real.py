@@ -25,13 +25,11 @@ other classes', enrolled, before (the start model) and in the reference, pooled 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -56,9 +54,9 @@ def main() -> None:
 
     torch.set_num_threads(1)
     from avgcli.audio.cache import cached_features
-    from avgcli.audio.classifier import clip_probabilities, unit_probabilities
+    from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
     from avgcli.audio.decision import decide
-    from avgcli.audio.enrol import ENROL, balance, start_weights
+    from avgcli.audio.enrol import balance, start_recipe, start_weights
     from avgcli.audio.recipes import get_recipe
     from avgcli.audio.splits import assign_folds
     from avgcli.audio.table import load_audio
@@ -70,12 +68,10 @@ def main() -> None:
     ds = Dataset.open(a.dataset)
     data = load_audio(ds)
     recipe = get_recipe("best", a.epochs, a.members)
-    enrol_recipe = dataclasses.replace(
-        recipe, epochs=int(ENROL["epochs"]), lr=recipe.lr * float(ENROL["lr_factor"]),
-        patience=max(recipe.patience, int(ENROL["epochs"])))  # fmt: skip
     spec = feature_spec(ds, recipe, a.window)
     units, owner, _ = cached_features(None, data.data_hash, spec, data.waves)
     names = a.contents.split(",") if a.contents else list(data.classes)
+    truth_of = {int(g): int(o) for g, o in zip(data.groups, data.objects, strict=True)}
     k = a.folds
     folds = assign_folds(data.groups.tolist(), [int(o) for o in data.objects], k, seed=a.seed)
     cpu = torch.device("cpu")
@@ -109,37 +105,36 @@ def main() -> None:
         for x in names:
             xi = data.classes.index(x)
             t0 = time.perf_counter()
-            kept, keep = data.without(x)
+            _, keep = data.without(x)  # the kept clips, as hold_out renumbers them
             k_data, k_units, k_owner = hold_out(data, units, owner, x)
-            assert kept.classes == k_data.classes
             local = np.full(len(data), -1, dtype=np.int64)
             local[keep] = np.arange(len(keep))
             k_train, k_val = local[train][local[train] >= 0], local[val][local[val] >= 0]
             s_job = prepare_fit(k_units, k_owner, k_data, recipe, spec, fseed, k_train, k_val)
-            start = fit_ensemble(s_job)
-            before = predictions(start.model, s_job.norm, k_data, k_units, k_owner,
+            start = AudioClassifier(fit_ensemble(s_job).model, spec, s_job.norm, k_data.classes,
+                                    recipe.decision, info={"recipe": recipe.to_json()})  # fmt: skip
+            before = predictions(start.model, start.norm, k_data, k_units, k_owner,
                                  local[test][local[test] >= 0])  # fmt: skip
             others_val = val[data.objects[val] != xi]
-            e_job = prepare_fit(
-                units, owner, data, enrol_recipe, spec, fseed, train, others_val, norm=s_job.norm,
-                init=start_weights(SimpleNamespace(model=start.model, classes=k_data.classes),
-                                   data.classes))  # type: ignore[arg-type]  # fmt: skip
+            # train-audio --init-from's schedule and start, from the start model as it would load
+            e_job = prepare_fit(units, owner, data, start_recipe(start, None), spec, fseed, train,
+                                others_val, norm=start.norm,
+                                init=start_weights(start, data.classes))  # fmt: skip
             e_job.train = balance(e_job.train, [xi])
             e_job.keep_last = True
             enrolled = fit_ensemble(e_job)
             seconds[x] += time.perf_counter() - t0
             e_pred = predictions(enrolled.model, e_job.norm, data, units, owner, test)
             for g, pred in e_pred.items():
-                truth = int(data.objects[data.groups == g][0])
+                truth = truth_of[g]
                 is_x = truth == xi
                 right[x]["enrolled"].append((is_x, pred == truth))
                 right[x]["reference"].append((is_x, ref_pred[g] == truth))
                 if not is_x:  # the start model cannot name X
                     same = k_data.classes[before[g]] == data.classes[truth]
                     right[x]["before"].append((False, same))
-            xs = [e_pred[g] == xi for g in e_pred if int(data.objects[data.groups == g][0]) == xi]
-            os_ = [e_pred[g] == int(data.objects[data.groups == g][0]) for g in e_pred
-                   if int(data.objects[data.groups == g][0]) != xi]  # fmt: skip
+            xs = [e_pred[g] == xi for g in e_pred if truth_of[g] == xi]
+            os_ = [e_pred[g] == truth_of[g] for g in e_pred if truth_of[g] != xi]
             print(f"fold {f + 1}/{k} {x}: enrolled, its {sum(xs)}/{len(xs)} right, the others "
                   f"{sum(os_)}/{len(os_)}", flush=True)
 
