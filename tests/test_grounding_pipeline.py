@@ -166,6 +166,13 @@ def test_thresholds_are_set_on_val_and_stored(toy: Dataset, trained: dict) -> No
     assert cfg["target_threshold"] == thr["target_threshold"]
     net, _ = load_model(Path(trained["model_dir"]))
     assert net.cfg.min_detection == thr["min_detection"]
+    # the height check's floor, from the validation scenes' true bottles (the toy scenes draw
+    # a bottle 0.15 m nearer the camera than the table: avgcli/grounding/synthetic.py)
+    from avgcli.grounding.height import FLOOR_FRACTION
+
+    assert thr["bottle_height"] == pytest.approx(0.15, abs=0.005)
+    assert thr["min_height"] == pytest.approx(FLOOR_FRACTION * thr["bottle_height"], abs=1e-4)
+    assert cfg["min_height"] == net.cfg.min_height == thr["min_height"]
 
 
 def test_thresholds_are_chosen_under_the_rule_eval_offline_applies(
@@ -186,7 +193,9 @@ def test_thresholds_are_chosen_under_the_rule_eval_offline_applies(
         monkeypatch.setattr(thresholds, "TARGET_GRID", (tgt,))
         chosen = thresholds.calibrate_thresholds(toy, net, vocab, "val")
         assert (chosen["min_detection"], chosen["target_threshold"]) == (det, tgt)
-        net.cfg = dataclasses.replace(net.cfg, min_detection=det, target_threshold=tgt)
+        net.cfg = dataclasses.replace(
+            net.cfg, min_detection=det, target_threshold=tgt, min_height=chosen["min_height"]
+        )
         measured = evaluate_split(toy, net, vocab, split="val")["tra_all"]
         assert chosen["tra"] == pytest.approx(measured)
     assert chosen["instructions"] > 0

@@ -95,6 +95,19 @@ def load_scenes(
     )
 
 
+def scene_depths(ds: Dataset, scenes: SceneSet, idx: list[int]) -> list[np.ndarray | None]:
+    """The depth images of scenes ``idx``, ``(H, W)`` float32 metres (0 = hole), decoded from
+    a set loaded with ``depth=True``; None for each without one (or without a camera)."""
+    cam = ds.manifest.camera
+    if not scenes.depth_png or cam is None:
+        return [None] * len(idx)
+    out: list[np.ndarray | None] = []
+    for s in idx:
+        raw = cv2.imdecode(np.frombuffer(scenes.depth_png[s], np.uint8), cv2.IMREAD_UNCHANGED)
+        out.append(None if raw is None else raw.astype(np.float32) * np.float32(cam.depth_scale))
+    return out
+
+
 def scene_classes(ds: Dataset) -> list[str]:
     """Candidate classes of the training scenes: bottle, bowl, then the rest sorted."""
     rows = read_table(ds, "scenes", ["objects", "split"]).to_pylist()

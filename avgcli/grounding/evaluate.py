@@ -19,7 +19,13 @@ import numpy as np
 import torch
 
 from avgcli.annotations.cocoeval import coco_map
-from avgcli.grounding.data import InstructionSet, SceneSet, load_instructions, load_scenes
+from avgcli.grounding.data import (
+    InstructionSet,
+    SceneSet,
+    load_instructions,
+    load_scenes,
+    scene_depths,
+)
 from avgcli.grounding.infer import SceneScores, score_scenes, select_parsed
 from avgcli.grounding.model import GroundingNet
 from avgcli.grounding.parse import InstructionRefused, bowl_colours, parse_instruction
@@ -86,7 +92,7 @@ def evaluate_split(
     beside each TRA ``x`` its 95 % interval ``x_ci`` (``[low, high]``, bootstrap over scenes).
     """
     classes = net.cfg.classes
-    scenes = load_scenes(ds, (split,), classes)
+    scenes = load_scenes(ds, (split,), classes, depth=True)  # depth: the height check
     instr = load_instructions(ds, scenes, rewrite)
     per_scene: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(instr.scene.tolist()):
@@ -100,7 +106,8 @@ def evaluate_split(
     for k in range(0, S, batch):
         idx = list(range(k, min(S, k + batch)))
         texts = [[instr.texts[i] for i in per_scene[s]] for s in idx]
-        out = score_scenes(net, vocab, scenes.images[idx], texts, faint=scored is not None)
+        out = score_scenes(net, vocab, scenes.images[idx], texts, faint=scored is not None,
+                           depths=scene_depths(ds, scenes, idx))  # fmt: skip
         for s, sc in zip(idx, out, strict=True):
             dets.append(sc)
             for j, i in enumerate(per_scene[s]):

@@ -79,6 +79,9 @@ class SceneScores:
     # faint detections (score >= FAINT) as (boxes, scores, classes), when asked for: what
     # "I see no banana" is judged on (a landmark under a bottle is often detected faintly)
     faint: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    #: (N,) metres above the table of each box's object (:mod:`avgcli.grounding.height`;
+    #: NaN where unmeasured), when the scene's depth was given; None without depth
+    heights: torch.Tensor | None = None
 
 
 #: Lowest detection score that still counts as "something like a <landmark> is there". On the
@@ -98,9 +101,12 @@ def score_scenes(
     images: torch.Tensor,
     texts: list[list[str]],
     faint: bool = False,
+    depths: list[np.ndarray | None] | None = None,
 ) -> list[SceneScores]:
     """Detect candidates in ``images`` (B, 3, H, W) uint8 and score them for ``texts[b]``;
-    ``faint``: also keep the detections scoring at least :data:`FAINT`."""
+    ``faint``: also keep the detections scoring at least :data:`FAINT`; ``depths[b]``: the
+    scene's ``(H, W)`` depth in metres (or None), from which each candidate's height above the
+    table is measured (:func:`avgcli.grounding.height.object_heights`)."""
     dev = next(net.parameters()).device  # the inputs go where the weights are (compute.py)
     vis = net.visual(to_float(images.to(dev)))
     faints: list[Detections | None]
@@ -139,9 +145,21 @@ def score_scenes(
             heads = beta.shape[2]
             att = [beta[k + j, :n].reshape(n, heads, h, w) for j in range(len(texts[b]))]
         k += len(texts[b])
+        heights = None
+        depth = depths[b] if depths is not None else None
+        if depth is not None:
+            from avgcli.grounding.height import object_heights
+
+            heights = torch.from_numpy(object_heights(depth, bx.numpy())).float()
         out.append(
             SceneScores(
-                boxes=bx, det_scores=sc, classes=cl, probs=probs, attention=att, faint=faints[b]
+                boxes=bx,
+                det_scores=sc,
+                classes=cl,
+                probs=probs,
+                attention=att,
+                faint=faints[b],
+                heights=heights,
             )
         )
     return out
@@ -158,6 +176,7 @@ def select(
     relation: tuple[str, str] | None = None,
     width: float = 256.0,
     bowl_word: tuple[str, str, np.ndarray | None, list[str]] | None = None,
+    min_height: float | None = None,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
@@ -169,10 +188,19 @@ def select(
     (:mod:`avgcli.grounding.relations`), where one fits, among the bottles scoring at least
     :data:`RELATION_FLOOR` (or ``min_detection`` where lower); ``width``: the image's, pixels.
     ``bowl_word`` ``(word, kind, rgb, colour words)``: the destination is the bowl the word
-    picks out by hue or by position, where it can tell (:func:`relations.pick_destination`)."""
+    picks out by hue or by position, where it can tell (:func:`relations.pick_destination`).
+    ``min_height`` (metres): a bottle whose measured height above the table
+    (``scores.heights``) is under it is flat clutter taken for a bottle and takes no part; a
+    box without a measured height stays, and when no bottle would be left none is dropped
+    (the depth, not the table, is then at fault)."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
     sure = scores.det_scores >= min_detection
-    is_bottle = ((scores.classes == bottle) & sure).nonzero().flatten().tolist()
+    bottles = scores.classes == bottle
+    if min_height is not None and scores.heights is not None:
+        tall = ~(scores.heights < min_height)  # NaN (unmeasured) stays
+        if bool((bottles & sure & tall).any()):
+            bottles = bottles & tall
+    is_bottle = (bottles & sure).nonzero().flatten().tolist()
     ranked = sorted(is_bottle, key=lambda i: -float(probs[i, 0]))
     cands = [i for i in ranked if float(probs[i, 0]) > threshold] or ranked[:1]
     if single:
@@ -184,7 +212,7 @@ def select(
         lm = (scores.classes == classes.index(relation[1])).nonzero().flatten().tolist()
         lm_box = boxes[max(lm, key=lambda i: float(scores.det_scores[i]))] if lm else None
         floor = min(min_detection, RELATION_FLOOR)
-        pool = ((scores.classes == bottle) & (scores.det_scores >= floor)).nonzero()
+        pool = (bottles & (scores.det_scores >= floor)).nonzero()
         pool_ranked = sorted(pool.flatten().tolist(), key=lambda i: -float(probs[i, 0]))
         hit = pick_related(pool_ranked, boxes, lm_box, relation[0], width)
         if hit is not None:
@@ -222,7 +250,13 @@ def select_parsed(
     that the thresholds are chosen for the rule that is then applied): the model's thresholds
     unless ``threshold`` / ``min_detection`` override them, the relation and bowl-word checks
     on the detected boxes where ``relations`` (``rgb`` the scene's ``(H, W, 3)`` image for the
-    bowl colours; without it a colour word is left to the destination score)."""
+    bowl colours; without it a colour word is left to the destination score), and with them
+    the height check (the model's ``min_height``, where the scene was scored with its depth).
+    Without the checks (the network alone, the paper's system) the model's own pair for that
+    rule applies (``network_min_detection`` / ``network_target_threshold``) where it has one."""
+    if not relations and cfg.network_min_detection is not None:
+        threshold = cfg.network_target_threshold if threshold is None else threshold
+        min_detection = cfg.network_min_detection if min_detection is None else min_detection
     return select(
         scores,
         scores.probs[j],
@@ -238,6 +272,7 @@ def select_parsed(
         bowl_word=(parsed.destination, parsed.destination_kind, rgb, colours)
         if relations and parsed.destination and parsed.destination_kind
         else None,
+        min_height=cfg.min_height if relations else None,
     )
 
 
@@ -299,7 +334,8 @@ class Grounder:
         self.net = net.eval()
         self.vocab = vocab
         self.manifest = manifest
-        #: check a relational reference and the bowl word on the detected boxes (relations.py)
+        #: our checks on the detected boxes: a relational reference and the bowl word
+        #: (relations.py), and a candidate bottle's height above the table (height.py)
         self.relations = relations
 
     def variant(self, relations: bool) -> Grounder:
@@ -372,7 +408,7 @@ class Grounder:
         self._check(rgb, depth)
         parsed = parse_instruction(text, self.manifest)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        scores = score_scenes(self.net, self.vocab, img, [[text]], faint=True)[0]
+        scores = score_scenes(self.net, self.vocab, img, [[text]], faint=True, depths=[depth])[0]
         return self.from_scores(scores, 0, parsed, depth, rgb)
 
     def from_scores(

@@ -51,6 +51,12 @@ class GroundingConfig:
             takes part in the selection; target_threshold: lowest target probability of a
             candidate bottle. Both are set on the validation split after training
             (:mod:`avgcli.grounding.thresholds`); 0.5 in folders from before that.
+        min_height: the least height above the table, metres, of a candidate bottle
+            (:mod:`avgcli.grounding.height`), set on the validation split with the thresholds;
+            None (no height check) in folders from before it or without depth.
+        network_min_detection, network_target_threshold: the same two thresholds chosen for
+            the network alone, without our checks (the paper's system); None in folders from
+            before them, which use ``min_detection`` / ``target_threshold`` for both rules.
     """
 
     vocab_size: int
@@ -67,6 +73,9 @@ class GroundingConfig:
     attention_text: bool = True
     min_detection: float = 0.5
     target_threshold: float = 0.5
+    min_height: float | None = None
+    network_min_detection: float | None = None
+    network_target_threshold: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

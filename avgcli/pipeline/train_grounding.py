@@ -229,6 +229,10 @@ def _train_once(
             thr = calibrate_thresholds(ds, net, outcome.vocab, "train") | {"split": "train"}
         net.cfg.min_detection = float(thr["min_detection"])
         net.cfg.target_threshold = float(thr["target_threshold"])
+        net.cfg.min_height = thr["min_height"]
+        if "network" in thr:
+            net.cfg.network_min_detection = float(thr["network"]["min_detection"])
+            net.cfg.network_target_threshold = float(thr["network"]["target_threshold"])
         atomic_write_text(folder / CONFIG, json.dumps(net.cfg.to_json(), indent=2) + "\n")
         val = evaluate_split(ds, net, outcome.vocab, "val")
         floor = val_floor(cfg, outcome.scenes)
