@@ -149,3 +149,34 @@ def test_the_thresholds_are_chosen_with_the_height_check_on() -> None:
     assert set(grid_tra([item], cfg, []).values()) <= {1.0, 0.0}
     assert grid_tra([item], cfg, [])[(0.5, 0.5)] == 1.0
     assert grid_tra([item], cfg, [], relations=False)[(0.5, 0.5)] == 0.0
+
+
+def test_a_bottle_on_a_landmark_is_told_by_its_height() -> None:
+    """``on`` wants a raised bottle; a direction never means the bottle standing on the
+    landmark; without the landmark's box only ``on`` is judged; NaN and empty results stay."""
+    from avgcli.grounding.height import RAISED, on_or_beside
+
+    lm = (100.0, 100.0, 140.0, 130.0)
+    boxes = [(110.0, 105.0, 126.0, 121.0), (60.0, 105.0, 76.0, 121.0), (150.0, 105.0, 166.0, 121.0)]
+    hs = np.array([0.11 + 0.06, 0.11, float("nan")])  # on the box, on the table, unmeasured
+    assert on_or_beside([1, 0, 2], boxes, hs, lm, "on", 0.11) == [0, 2]
+    assert on_or_beside([0, 1, 2], boxes, hs, lm, "left of", 0.11) == [1, 2]
+    assert on_or_beside([0, 1], boxes, hs, None, "on", 0.11) == [0]
+    assert on_or_beside([0, 1], boxes, hs, None, "left of", 0.11) == [0, 1]
+    flat = np.array([0.11, 0.11 + RAISED / 2, 0.11])
+    assert on_or_beside([1, 0], boxes, flat, lm, "on", 0.11) == [1, 0]  # none raised: unchanged
+
+
+def test_select_finds_the_bottle_on_a_hidden_landmark_by_height() -> None:
+    """'the bottle on the box' with the box not detected (the bottle on it hides it): the
+    best-scored raised bottle, where the network preferred one on the table."""
+    classes = ["bottle", "bowl", "box"]
+    boxes = torch.tensor([(110.0, 105.0, 126.0, 121.0), (60.0, 105.0, 76.0, 121.0)])
+    scores = SceneScores(boxes=boxes, det_scores=torch.tensor([0.9, 0.9]),
+                         classes=torch.tensor([0, 0]), probs=[],
+                         heights=torch.tensor([0.17, 0.11]))  # fmt: skip
+    probs = torch.tensor([[0.2, 0.0], [0.6, 0.0]])
+    rel = ("on", "box")
+    assert select(scores, probs, classes, False, single=True, relation=rel)[0] == [1]
+    picked = select(scores, probs, classes, False, single=True, relation=rel, bottle_height=0.11)
+    assert picked[0] == [0]

@@ -38,6 +38,10 @@ TOP_QUANTILE = 75
 #: 0.12 m, median 0.110 m; the false detections that are flat 0.00 - 0.06 m; docs/grounding.md).
 FLOOR_FRACTION = 0.65
 
+#: A bottle standing on a landmark measures at least this much (metres) above the bottles'
+#: median height (the supports are 3-6 cm thick; the true bottles' heights spread by about 1 cm).
+RAISED = 0.015
+
 #: Each refit of the plane keeps the pixels this close to it; four passes settle it.
 _PASSES = 4
 #: Every ``_STEP``-th pixel in each direction enters the fit (4096 of a 256 x 256 image).
@@ -107,6 +111,39 @@ def object_heights(
             table = 1.0 / (plane[0] + plane[1] * uu[ok] + plane[2] * vv[ok])
         out[k] = float(np.percentile(table - patch[ok], TOP_QUANTILE))
     return out
+
+
+def on_or_beside(
+    pool: list[int],
+    boxes: list[tuple[float, float, float, float]],
+    heights: np.ndarray,
+    landmark: tuple[float, float, float, float] | None,
+    rel: str,
+    bottle_height: float,
+) -> list[int]:
+    """The bottles of ``pool`` that the heights allow for ``rel`` the landmark (order kept).
+
+    A bottle standing on a landmark measures at least :data:`RAISED` metres more than
+    ``bottle_height`` (the thinnest support, a book, is 3 cm). So for ``on`` only raised bottles
+    qualify; for a direction ("left of the box") a raised bottle whose box overlaps the
+    landmark's stands on it, and the instructions never call a bottle on a landmark beside it.
+    Unmeasured bottles (NaN) and a pool the rule would empty are left as they are; with no
+    landmark box (a landmark a bottle stands on is often half hidden by it) only ``on`` is
+    judged, by the heights alone.
+    """
+    raised = [i for i in pool if heights[i] >= bottle_height + RAISED]
+    if rel == "on":
+        kept = [i for i in pool if not heights[i] < bottle_height + RAISED]  # NaN stays
+    elif landmark is None:
+        return pool
+    else:
+        lx0, ly0, lx1, ly1 = landmark
+        on_it = {
+            i for i in raised
+            if boxes[i][0] < lx1 and boxes[i][2] > lx0 and boxes[i][1] < ly1 and boxes[i][3] > ly0
+        }  # fmt: skip
+        kept = [i for i in pool if i not in on_it]
+    return kept or pool
 
 
 def height_floor(true_bottle_heights: np.ndarray) -> float | None:

@@ -177,6 +177,7 @@ def select(
     width: float = 256.0,
     bowl_word: tuple[str, str, np.ndarray | None, list[str]] | None = None,
     min_height: float | None = None,
+    bottle_height: float | None = None,
 ) -> tuple[list[int], int | None]:
     """Candidate indices (bottles whose target score passes ``threshold``, best first) and the
     destination index. Only detections scoring at least ``min_detection`` (objectness x class
@@ -192,7 +193,9 @@ def select(
     ``min_height`` (metres): a bottle whose measured height above the table
     (``scores.heights``) is under it is flat clutter taken for a bottle and takes no part; a
     box without a measured height stays, and when no bottle would be left none is dropped
-    (the depth, not the table, is then at fault)."""
+    (the depth, not the table, is then at fault). ``bottle_height`` (metres, with heights): the
+    relation check also asks the heights whether a bottle stands on the landmark
+    (:func:`avgcli.grounding.height.on_or_beside`)."""
     bottle, bowl = classes.index("bottle"), classes.index("bowl")
     sure = scores.det_scores >= min_detection
     bottles = scores.classes == bottle
@@ -214,7 +217,20 @@ def select(
         floor = min(min_detection, RELATION_FLOOR)
         pool = (bottles & (scores.det_scores >= floor)).nonzero()
         pool_ranked = sorted(pool.flatten().tolist(), key=lambda i: -float(probs[i, 0]))
+        if bottle_height is not None and scores.heights is not None:
+            from avgcli.grounding.height import on_or_beside
+
+            hs = scores.heights.numpy()
+            pool_ranked = on_or_beside(pool_ranked, boxes, hs, lm_box, relation[0], bottle_height)
         hit = pick_related(pool_ranked, boxes, lm_box, relation[0], width)
+        measured = scores.heights
+        if hit is None and lm_box is None and relation[0] == "on" and bottle_height is not None:
+            from avgcli.grounding.height import RAISED
+
+            up = [] if measured is None else [
+                i for i in pool_ranked if measured[i] >= bottle_height + RAISED
+            ]  # fmt: skip
+            hit = up[0] if up else None  # no landmark box: the best-scored raised bottle
         if hit is not None:
             cands = [hit]
     dest = None
@@ -273,6 +289,7 @@ def select_parsed(
         if relations and parsed.destination and parsed.destination_kind
         else None,
         min_height=cfg.min_height if relations else None,
+        bottle_height=cfg.bottle_height if relations else None,
     )
 
 

@@ -53,7 +53,9 @@ class GroundingConfig:
             (:mod:`avgcli.grounding.thresholds`); 0.5 in folders from before that.
         min_height: the least height above the table, metres, of a candidate bottle
             (:mod:`avgcli.grounding.height`), set on the validation split with the thresholds;
-            None (no height check) in folders from before it or without depth.
+            None (no height check) in folders from before it or without depth;
+            bottle_height: the true bottles' median height there, metres, which tells a
+            bottle standing on a landmark (the relation check).
         network_min_detection, network_target_threshold: the same two thresholds chosen for
             the network alone, without our checks (the paper's system); None in folders from
             before them, which use ``min_detection`` / ``target_threshold`` for both rules.
@@ -74,6 +76,7 @@ class GroundingConfig:
     min_detection: float = 0.5
     target_threshold: float = 0.5
     min_height: float | None = None
+    bottle_height: float | None = None
     network_min_detection: float | None = None
     network_target_threshold: float | None = None
 

@@ -136,7 +136,8 @@ def calibrate_thresholds(
     floor = height_floor(heights)
     measured = heights[np.isfinite(heights)]
     bottle_height = round(float(np.median(measured)), 4) if len(measured) else None
-    cfg = replace(net.cfg, min_height=floor, network_min_detection=None)
+    cfg = replace(net.cfg, min_height=floor, bottle_height=bottle_height,
+                  network_min_detection=None)  # fmt: skip
     grid = grid_tra(items, cfg, colours)
     (d, t), best = _best(grid)
     (nd, nt), nbest = _best(grid_tra(items, cfg, colours, relations=False))

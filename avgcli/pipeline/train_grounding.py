@@ -230,6 +230,7 @@ def _train_once(
         net.cfg.min_detection = float(thr["min_detection"])
         net.cfg.target_threshold = float(thr["target_threshold"])
         net.cfg.min_height = thr["min_height"]
+        net.cfg.bottle_height = thr["bottle_height"]
         if "network" in thr:
             net.cfg.network_min_detection = float(thr["network"]["min_detection"])
             net.cfg.network_target_threshold = float(thr["network"]["target_threshold"])
