@@ -128,8 +128,8 @@ def command(
         bool,
         typer.Option(
             "--same-grounding",
-            help="--compare: the paper's system grounds as ours does (with the relation and bowl "
-            "checks), so the difference is the listening's alone.",
+            help="--compare: the paper's system grounds as ours does (with the relation, bowl "
+            "and height checks), so the difference is the listening's alone.",
         ),
     ] = False,
     hold_out: Annotated[

@@ -123,7 +123,7 @@ def run_table3_compare(cfg: Table3Config, progress: Progress | None = None) -> d
     for s in systems:
         desc = s.to_json()
         if cfg.same_grounding:
-            desc["grounding"] = "network + relation and bowl checks (--same-grounding)"
+            desc["grounding"] = "network + relation, bowl and height checks (--same-grounding)"
         described.append(desc)
     return {
         **rows,

@@ -62,7 +62,7 @@ class System:
 
     @property
     def grounding(self) -> str:
-        return "network + relation and bowl checks" if self.relations else "network (the paper's)"
+        return "network + relation, bowl and height checks" if self.relations else "network (the paper's)"
 
     def to_json(self) -> dict[str, Any]:
         return {
