@@ -73,7 +73,8 @@ def test_the_paper_system_grounds_without_the_relation_check() -> None:
     paper = System("paper", "audio-visual", "vote", "m", Path("m"), "test")
     ours = System("ours", "active", "fusion", "m", Path("m"), "test")
     assert not paper.relations and ours.relations and not RELATIONS["no-audio"]
-    assert "relation, bowl and height checks" in ours.describe() and "the paper's" in paper.describe()
+    assert "relation, bowl and height checks" in ours.describe()
+    assert "the paper's" in paper.describe()
 
 
 def test_pick_destination_by_colour_and_by_position() -> None:

@@ -356,7 +356,8 @@ class Grounder:
         self.relations = relations
 
     def variant(self, relations: bool) -> Grounder:
-        """The same network with the relation, bowl and height checks on or off (no weights copied)."""
+        """The same network with the relation, bowl and height checks on or off (no weights
+        copied)."""
         return Grounder(self.net, self.vocab, self.manifest, relations)
 
     @classmethod

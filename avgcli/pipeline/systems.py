@@ -62,7 +62,9 @@ class System:
 
     @property
     def grounding(self) -> str:
-        return "network + relation, bowl and height checks" if self.relations else "network (the paper's)"
+        if self.relations:
+            return "network + relation, bowl and height checks"
+        return "network (the paper's)"
 
     def to_json(self) -> dict[str, Any]:
         return {
