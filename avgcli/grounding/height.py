@@ -113,6 +113,12 @@ def object_heights(
     return out
 
 
+def is_raised(height: float, bottle_height: float) -> bool:
+    """Whether a bottle measuring ``height`` metres stands on something (a landmark): at least
+    :data:`RAISED` over ``bottle_height``; False for an unmeasured one (NaN)."""
+    return bool(height >= bottle_height + RAISED)
+
+
 def on_or_beside(
     pool: list[int],
     boxes: list[tuple[float, float, float, float]],
@@ -131,7 +137,7 @@ def on_or_beside(
     landmark box (a landmark a bottle stands on is often half hidden by it) only ``on`` is
     judged, by the heights alone.
     """
-    raised = [i for i in pool if heights[i] >= bottle_height + RAISED]
+    raised = [i for i in pool if is_raised(heights[i], bottle_height)]
     if rel == "on":
         kept = [i for i in pool if not heights[i] < bottle_height + RAISED]  # NaN stays
     elif landmark is None:

@@ -217,19 +217,17 @@ def select(
         floor = min(min_detection, RELATION_FLOOR)
         pool = (bottles & (scores.det_scores >= floor)).nonzero()
         pool_ranked = sorted(pool.flatten().tolist(), key=lambda i: -float(probs[i, 0]))
-        if bottle_height is not None and scores.heights is not None:
+        hs = None if bottle_height is None or scores.heights is None else scores.heights.numpy()
+        if hs is not None and bottle_height is not None:
             from avgcli.grounding.height import on_or_beside
 
-            hs = scores.heights.numpy()
             pool_ranked = on_or_beside(pool_ranked, boxes, hs, lm_box, relation[0], bottle_height)
         hit = pick_related(pool_ranked, boxes, lm_box, relation[0], width)
-        measured = scores.heights
-        if hit is None and lm_box is None and relation[0] == "on" and bottle_height is not None:
-            from avgcli.grounding.height import RAISED
+        if hit is None and lm_box is None and relation[0] == "on" and hs is not None:
+            from avgcli.grounding.height import is_raised
 
-            up = [] if measured is None else [
-                i for i in pool_ranked if measured[i] >= bottle_height + RAISED
-            ]  # fmt: skip
+            assert bottle_height is not None  # hs is only measured against one
+            up = [i for i in pool_ranked if is_raised(hs[i], bottle_height)]
             hit = up[0] if up else None  # no landmark box: the best-scored raised bottle
         if hit is not None:
             cands = [hit]
