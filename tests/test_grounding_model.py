@@ -240,3 +240,39 @@ def test_landmark_attention_loss_rewards_looking_at_the_landmark() -> None:
     assert float(small) < 1e-5
     none = landmark_attention_loss(away, boxes, img, torch.tensor([-1]), valid, (256, 256))
     assert float(none) == 0.0
+
+
+def test_rescale_scales_pictures_and_boxes_together() -> None:
+    from avgcli.grounding.train import rescale
+
+    img = torch.zeros(1, 3, 64, 64)
+    img[..., 16:32, 32:48] = 1.0  # a white square, x 32..48, y 16..32
+    boxes = torch.tensor([[[32.0, 16.0, 48.0, 32.0]]])
+    small_img, small_boxes = rescale(img, boxes, 32)
+    assert small_img.shape == (1, 3, 32, 32)
+    assert torch.allclose(small_boxes, boxes / 2)
+    x0, y0, x1, y1 = small_boxes[0, 0].long().tolist()
+    assert float(small_img[0, 0, y0 + 1 : y1 - 1, x0 + 1 : x1 - 1].min()) == 1.0  # moved with it
+    assert float(small_img[0, 0, :, : x0 - 1].max()) == 0.0
+    assert float(small_img.min()) >= 0.0 and float(small_img.max()) <= 1.0
+    same, same_boxes = rescale(img, boxes, 64)
+    assert same is img and same_boxes is boxes
+
+
+def test_ground_at_another_size_is_the_network_built_for_that_size() -> None:
+    """Multi-scale training: the same weights on a 32-pixel picture, told its size, score as
+    a network configured for 32 pixels (the size only normalises positions)."""
+    net64, net32 = small(64), small(32)
+    net32.load_state_dict(net64.state_dict())
+    img = torch.rand(1, 3, 32, 32)
+    tok, n = torch.tensor([[2, 3, 4]]), torch.tensor([3])
+    boxes = torch.tensor([[[2.0, 2, 12, 14], [16, 10, 30, 28]]])
+    cls = torch.tensor([[0, 1]])
+    with torch.no_grad():
+        vis = net64.visual(img)
+        a, beta_a = net64.ground(vis, net64.text(tok, n), torch.tensor([0]), boxes, cls, (32, 32))
+        b, beta_b = net32.ground(net32.visual(img), net32.text(tok, n), torch.tensor([0]), boxes,
+                                 cls)  # fmt: skip
+        c, _ = net64.ground(vis, net64.text(tok, n), torch.tensor([0]), boxes, cls)
+    assert torch.allclose(a, b) and torch.allclose(beta_a, beta_b)
+    assert not torch.allclose(a, c)  # without the size the positions would be misread

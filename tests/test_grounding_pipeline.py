@@ -77,15 +77,17 @@ def test_train_outputs_and_manifest(toy: Dataset, trained: dict) -> None:
 
 
 def test_resume_continues(toy: Dataset, trained: dict) -> None:
-    cfg = TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, resume=True)
+    # the fixture's one epoch had no coarse epoch (the default: half of 1); so neither here
+    cfg = TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, resume=True,
+                               coarse_epochs=0)  # fmt: skip
     out = run_train_grounding(cfg)
     info = json.loads((Path(out["model_dir"]) / "train.json").read_text())
     assert [h["epoch"] for h in info["history"]] == [1, 2]
     assert info["settings"]["photometric"]  # on by default
     # the augmentation redraws per (seed, epoch): resuming gives what one run would have
-    once = run_train_grounding(
-        TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, out="once")
-    )
+    once = run_train_grounding(TrainGroundingConfig(
+        dataset=toy.root, epochs=2, seed=0, images_per_step=8, out="once", coarse_epochs=0
+    ))  # fmt: skip
     a = torch.load(Path(out["model_dir"]) / "weights.pt", weights_only=True)
     b = torch.load(Path(once["model_dir"]) / "weights.pt", weights_only=True)
     assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
@@ -226,3 +228,50 @@ def test_the_recipe_floor_applies_to_the_default_schedule_only() -> None:
     assert val_floor(TrainGroundingConfig(), 40) == 0.0  # a lab's few scenes: no known level
     assert val_floor(TrainGroundingConfig(epochs=1), 1900) == 0.0
     assert val_floor(TrainGroundingConfig(epochs=1, min_val_tra=0.7), 10) == 0.7
+
+
+def test_coarse_epochs_train_on_smaller_pictures_first(toy: Dataset) -> None:
+    from avgcli.grounding.train import coarse_side
+
+    assert [coarse_side(s) for s in (128, 256, 320)] == [96, 192, 224]
+    out = run_train_grounding(  # the default: the first half of the epochs at 3/4 of the side
+        TrainGroundingConfig(dataset=toy.root, epochs=2, seed=0, images_per_step=8, out="coarse")
+    )
+    info = json.loads((Path(out["model_dir"]) / "train.json").read_text())
+    assert info["settings"]["coarse_epochs"] == 1 and info["settings"]["coarse_size"] == 96
+    # stopped after the coarse epoch and resumed: what the uninterrupted run gave
+    def part(epochs: int, resume: bool) -> dict:
+        return run_train_grounding(TrainGroundingConfig(
+            dataset=toy.root, epochs=epochs, resume=resume, seed=0, images_per_step=8,
+            out="coarse2", coarse_epochs=1,
+        ))  # fmt: skip
+
+    part(1, False)
+    again = part(2, True)
+    a = torch.load(Path(out["model_dir"]) / "weights.pt", weights_only=True)
+    b = torch.load(Path(again["model_dir"]) / "weights.pt", weights_only=True)
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
+    assert [h["epoch"] for h in info["history"]] == [1, 2]
+    assert all(np.isfinite(h["loss"]) for h in info["history"])
+    cfg = json.loads((Path(out["model_dir"]) / "config.json").read_text())
+    assert cfg["image_size"] == 128  # the model is used at the pictures' own size
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--coarse-size", "100"], "must be a multiple of 32"),
+        (["--coarse-size", "32"], "at least 64"),
+        (["--coarse-epochs", "3", "--epochs", "2"], "between 0 and the epochs (2)"),
+        (["--coarse-epochs", "1", "--epochs", "2", "--coarse-size", "160"], "larger than the"),
+    ],
+)
+def test_coarse_refusals(toy: Dataset, args: list[str], needle: str) -> None:
+    from typer.testing import CliRunner
+
+    from avgcli.cli.main import app
+
+    r = CliRunner().invoke(app, ["train-grounding", "-d", str(toy.root), "--out", "bad", *args])
+    assert r.exit_code == 2, r.output
+    assert needle in r.output and len(r.output.strip().splitlines()) == 1
+

@@ -43,6 +43,23 @@ def command(
             "image at each step (avgcli/grounding/augment.py).",
         ),
     ] = True,
+    coarse_epochs: Annotated[
+        int | None,
+        typer.Option(
+            "--coarse-epochs",
+            help="The first N epochs see the pictures scaled down to --coarse-size pixels "
+            "(multi-scale training: cheaper steps; the later epochs run at the full size). "
+            "Default: the first half of the epochs (3 of 6); 0: every epoch at the full size.",
+        ),
+    ] = None,
+    coarse_size: Annotated[
+        int | None,
+        typer.Option(
+            "--coarse-size",
+            help="Side of the coarse epochs' pictures, pixels, a multiple of 32 (default: three "
+            "quarters of the pictures' side, rounded down to a multiple of 32: 192 for 256).",
+        ),
+    ] = None,
     device: DeviceOpt = "cpu",
     seed: SeedOpt = None,
     resume: ResumeOpt = False,
@@ -97,6 +114,8 @@ def command(
             width=width,
             full=full,
             photometric=photometric,
+            coarse_epochs=coarse_epochs,
+            coarse_size=coarse_size,
             device=device,
             seed=seed,
             resume=resume,

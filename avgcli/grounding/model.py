@@ -132,12 +132,16 @@ class GroundingNet(nn.Module):
         img_index: torch.Tensor,
         boxes: torch.Tensor,
         classes: torch.Tensor,
+        size: tuple[int, int] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Scores (E, N, 2) logits [target, destination] of candidates ``boxes`` (B, N, 4)
         with ``classes`` (B, N) for expressions ``f_t`` (E, 3V) on images ``img_index`` (E,),
-        and the region attention beta (E, N, heads, h*w) over the stride-16 positions."""
+        and the region attention beta (E, N, heads, h*w) over the stride-16 positions.
+        ``size`` (W, H) of the pictures, pixels: the model's own size unless given (training
+        at another scale)."""
         f_m = self.fusion(vis.f_v, f_t, img_index)
-        return self.attention(f_m, vis.f_v[2], img_index, boxes, classes, self.size, f_t)
+        size = size or self.size
+        return self.attention(f_m, vis.f_v[2], img_index, boxes, classes, size, f_t)
 
 
 def count_parameters(model: nn.Module) -> int:

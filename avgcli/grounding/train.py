@@ -78,6 +78,12 @@ class TrainSettings:
     decoy_rate: float = 0.5
     landmark_weight: float = 0.5
     photometric: bool = True  # redraw light, blur, noise and erased patches every step
+    #: the first ``coarse_epochs`` epochs see every picture scaled to ``coarse_size`` pixels
+    #: (multi-scale training as in YOLOv3): a step on fewer pixels is cheaper, and the later
+    #: epochs at the full size fit the network to the size it is used at. None: the first half
+    #: of the epochs (3 of 6), and :func:`coarse_side` of the pictures (192 for 256)
+    coarse_epochs: int | None = None
+    coarse_size: int | None = None
     init_from: str | None = None  # start from this trained model's weights (finetune.py)
     steps: int | None = None  # at least this many optimiser steps (sets the epochs)
     freeze: str = "none"  # none, or backbone: its weights stay as they start
@@ -105,9 +111,10 @@ class TrainStep(nn.Module):
         dest: torch.Tensor,
         landmark: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, float]]:
+        size = (int(images.shape[-1]), int(images.shape[-2]))  # (W, H) of this step's pictures
         vis = self.net.visual(images)
         l_det = self.net.head.loss(vis.raw, boxes, classes, mask)
-        jitter = torch.randn_like(boxes) * self.settings.jitter_px
+        jitter = torch.randn_like(boxes) * self.settings.jitter_px * size[0] / self.net.size[0]
         # Decoys: some other objects are presented as bottles or bowls (what a confused
         # candidate head would produce), so the scores learn to look at the pixels too;
         # their targets stay 0.
@@ -115,7 +122,7 @@ class TrainStep(nn.Module):
         flip = other & (torch.rand_like(boxes[..., 0]) < self.settings.decoy_rate)
         decoy = torch.where(flip, torch.randint_like(classes, 0, 2), classes)
         f_t = self.net.text(tokens, lengths)
-        s, beta = self.net.ground(vis, f_t, img_index, boxes + jitter, decoy)
+        s, beta = self.net.ground(vis, f_t, img_index, boxes + jitter, decoy, size)
         valid = mask[img_index].float()  # (E, N)
         l_tgt = (
             F.binary_cross_entropy_with_logits(s[..., 0], target.float(), reduction="none") * valid
@@ -126,7 +133,7 @@ class TrainStep(nn.Module):
         l_dst = (
             F.binary_cross_entropy_with_logits(s[..., 1], dest_t, reduction="none") * valid
         ).sum() / valid.sum().clamp(min=1)
-        l_lm = landmark_attention_loss(beta, boxes, img_index, landmark, valid, self.net.size)
+        l_lm = landmark_attention_loss(beta, boxes, img_index, landmark, valid, size)
         loss = l_det / 10.0 + self.settings.grounding_weight * 4.0 * (l_tgt + l_dst)
         loss = loss + self.settings.landmark_weight * l_lm
         parts = {
@@ -171,6 +178,26 @@ def landmark_attention_loss(
     mass = (beta[rel, :, 0, :] * inside[:, None, :].float()).sum(-1)  # (R, N)
     v = valid[rel]
     return -(torch.log(mass.clamp(min=1e-6)) * v).sum() / v.sum().clamp(min=1)
+
+
+def coarse_side(side: int) -> int:
+    """The coarse epochs' picture side for pictures of ``side`` pixels: three quarters of it,
+    rounded down to a multiple of 32 (the coarsest map's stride), at least 64 and at most
+    ``side`` (256 -> 192, 128 -> 96)."""
+    return min(side, max(64, int(side * 0.75) // 32 * 32))
+
+
+def rescale(
+    images: torch.Tensor, boxes: torch.Tensor, size: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pictures ``(B, 3, H, W)`` scaled to ``(size, size)`` (bilinear, anti-aliased) and their
+    boxes ``(B, N, 4)`` in pixels scaled with them (H = W: the network's pictures are square)."""
+    if images.shape[-1] == size and images.shape[-2] == size:
+        return images, boxes
+    f = size / images.shape[-1]
+    small = F.interpolate(images, size=(size, size), mode="bilinear", antialias=True,
+                          align_corners=False)  # fmt: skip
+    return small.clamp(0.0, 1.0), boxes * f
 
 
 def cosine_lr(step: int, total: int, warmup: int) -> float:
@@ -259,6 +286,13 @@ def train_grounding(
             "`avg record --scene N` and rebuild the tables"
         )
     instr = load_instructions(ds, scenes)
+    side = int(scenes.images.shape[-1])
+    coarse = settings.coarse_size = settings.coarse_size or coarse_side(side)
+    if settings.coarse_epochs != 0 and coarse > side:
+        raise UsageError(
+            f"--coarse-size {coarse} is larger than the pictures ({side} pixels); "
+            f"use at most {side // 32 * 32}, or --coarse-epochs 0"
+        )
     vocab = Vocab.build(instr.texts)
     ckpt_path = out_dir / CHECKPOINT
     state: dict[str, Any] | None = None
@@ -320,6 +354,9 @@ def train_grounding(
     if settings.steps is not None:  # the fine-tuning schedule counts steps (finetune.py)
         settings.epochs = max(1, -(-settings.steps // steps_per_epoch))
     total = steps_per_epoch * settings.epochs
+    if settings.coarse_epochs is None:
+        settings.coarse_epochs = settings.epochs // 2
+    n_coarse = settings.coarse_epochs
     aug = Photometric() if settings.photometric else None
     net.train()
     for epoch in range(start_epoch, settings.epochs):
@@ -345,9 +382,12 @@ def train_grounding(
             images = to_float(scenes.images[g_idx])
             if aug is not None:
                 images = photometric(images, aug, gen)
+            boxes = scenes.boxes[g_idx]
+            if epoch < n_coarse:
+                images, boxes = rescale(images, boxes, coarse)
             loss, parts = step_mod(
                 images.to(dev),
-                scenes.boxes[g_idx].to(dev),
+                boxes.to(dev),
                 scenes.classes[g_idx].to(dev),
                 scenes.mask[g_idx].to(dev),
                 tok.to(dev),

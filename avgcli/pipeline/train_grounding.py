@@ -55,6 +55,8 @@ class TrainGroundingConfig:
     init_from: str | Path | None = None  # fine-tune from this model (a folder or a model key)
     freeze: str | None = None  # with init_from: none or backbone (default: FINETUNE's)
     steps: int | None = None  # at least this many optimiser steps (overrides --epochs)
+    coarse_epochs: int | None = None  # epochs at the coarse size (default: TrainSettings')
+    coarse_size: int | None = None  # pixels, a multiple of 32 (default: TrainSettings')
 
 
 #: The default recipe reaches validation TRA 0.95-0.99 on the tour's and the demo's data sets
@@ -213,6 +215,21 @@ def _train_once(
         settings.warmup_steps = FINETUNE["warmup_steps"]
         settings.freeze = cfg.freeze or FINETUNE["freeze"]
         settings.steps = FINETUNE["steps"] if cfg.epochs is None else None
+        settings.coarse_epochs = 0  # a few steps: all at the size the model is used at
+    if cfg.coarse_epochs is not None:
+        if not 0 <= cfg.coarse_epochs <= settings.epochs:
+            raise UsageError(
+                f"--coarse-epochs {cfg.coarse_epochs} must be between 0 and the epochs "
+                f"({settings.epochs})"
+            )
+        settings.coarse_epochs = cfg.coarse_epochs
+    if cfg.coarse_size is not None:
+        if cfg.coarse_size % 32 or cfg.coarse_size < 64:
+            raise UsageError(
+                f"--coarse-size {cfg.coarse_size} must be a multiple of 32, at least 64 (the "
+                "network's coarsest map has a stride of 32 pixels)"
+            )
+        settings.coarse_size = cfg.coarse_size
     if cfg.lr is not None:
         settings.lr = cfg.lr
     if cfg.steps is not None:
