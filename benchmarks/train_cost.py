@@ -16,6 +16,8 @@ features at the recipe's batch size; 16 images x 4 instructions of 256 x 256 per
   before the ``best`` recipe set 2), for reference;
 * the grounding step again with the backbone's stem at stride 1 (how it trained before new
   models set 2, ``avgcli.grounding.darknet``), for reference;
+* the grounding step of a coarse epoch (``train-grounding``'s first half: the pictures scaled
+  to 192 x 192, ``avgcli.grounding.train.rescale``);
 * the grounding step again with its convolutions' weights in the contiguous (NCHW) order, for
   reference: the network keeps them, and its images, in ``channels_last`` order (what
   training runs); and once more with the fusion computed as its equations read (every level
@@ -56,7 +58,7 @@ from avgcli.audio.recipes import get_recipe
 from avgcli.compute import cpu_math
 from avgcli.grounding.augment import Photometric, photometric
 from avgcli.grounding.model import GroundingConfig, GroundingNet
-from avgcli.grounding.train import TrainSettings, TrainStep
+from avgcli.grounding.train import TrainSettings, TrainStep, rescale
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.paper import paper_manifest
 from avgcli.pipeline.train_audio import feature_spec
@@ -243,12 +245,13 @@ def audio_step(recipe_name: str, device: torch.device, clips: int | None,
 
 def grounding_step(
     device: torch.device, images: int, exprs: int = 4, contiguous: bool = False,
-    as_written: bool = False, stem_stride: int | None = None,
+    as_written: bool = False, stem_stride: int | None = None, side: int = 256,
 ) -> Step:
     """The default grounding network's whole loss on random scenes of 256 x 256, as training
     runs it (weights and images in NHWC order); ``contiguous``: the weights in NCHW order;
     ``as_written``: the fusion computed as its equations read (``PyramidFusion.as_written``);
-    ``stem_stride``: the backbone's stem at this stride instead of the default's."""
+    ``stem_stride``: the backbone's stem at this stride instead of the default's; ``side``:
+    the pictures scaled to ``side`` x ``side`` pixels, as in a coarse epoch."""
     cfg = GroundingConfig(vocab_size=90, classes=CLASSES, anchors=ANCHORS)
     if stem_stride is not None:
         cfg.stem_stride = stem_stride
@@ -259,7 +262,9 @@ def grounding_step(
     if as_written:
         net.fusion.forward = net.fusion.as_written  # type: ignore[method-assign]
     step = TrainStep(net, TrainSettings())
-    raw, *rest = random_batch(images, exprs)  # the images, then the rest of a step's inputs
+    raw, boxes, *rest = random_batch(images, exprs)  # the images, boxes, the rest of the inputs
+    raw, boxes = rescale(raw, boxes, side)
+    rest = [boxes, *rest]
     fixed = [t.to(device) for t in rest]
     aug, gen = Photometric(), torch.Generator().manual_seed(1)
 
@@ -272,7 +277,8 @@ def grounding_step(
 
     name = "grounding (width 1/8)" + (", contiguous weights" if contiguous else "") + (
         ", fusion as written" if as_written else "") + (
-        "" if stem_stride is None else f", stem stride {stem_stride}")
+        "" if stem_stride is None else f", stem stride {stem_stride}") + (
+        "" if side == 256 else f", {side} px (coarse epoch)")
     return Step(name, net, images, prepare, forward, 2e-3, device)
 
 
@@ -310,6 +316,7 @@ def main() -> None:
     images = 2 if a.tiny else 16
     clips = 4 if a.tiny else None
     g = grounding_step(device, images)
+    g_coarse = grounding_step(device, images, side=192)  # a coarse epoch's step
     g_s1 = grounding_step(device, images, stem_stride=1)  # as it trained before
     g_nchw = grounding_step(device, images, contiguous=True)
     g_written = grounding_step(device, images, as_written=True)
@@ -318,7 +325,7 @@ def main() -> None:
     best_s1, _, _ = audio_step("best", device, clips, time_stride=1)  # as it trained before
     rows = []
     for step, front in ((paper, front_paper), (best, front_best), (best_s1, front_best), (g, None),
-                        (g_s1, None), (g_nchw, None), (g_written, None)):
+                        (g_coarse, None), (g_s1, None), (g_nchw, None), (g_written, None)):
         shape = largest_conv(step.net, lambda s=step: s.forward(s.inputs))
         if a.tiny:
             shape = (1, min(shape[1], 8), min(shape[2], 8), 16, 16, shape[5])

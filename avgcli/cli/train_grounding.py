@@ -26,7 +26,7 @@ def command(
     epochs: Annotated[
         int | None,
         typer.Option(
-            "--epochs", help="Epochs (default 6, about 11 min on a 2-core CPU beside another job)."
+            "--epochs", help="Epochs (default 6, 6-10 min on one thread of a 2-core CPU)."
         ),
     ] = None,
     width: Annotated[
