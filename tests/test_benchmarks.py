@@ -90,13 +90,14 @@ def test_benchmark_runs_at_tiny_size(script: str, tmp_path: Path) -> None:
         assert all(t["one"] > 0 and t["two"] > 0 for t in out["torchrun"])
     elif script == "train_cost.py":
         out = json.loads(r.stdout)
-        assert len(out["rows"]) == 7 and out["matmul_peak_gflops"] > 0
+        assert len(out["rows"]) == 8 and out["matmul_peak_gflops"] > 0
         strided, unstrided = out["rows"][1], out["rows"][2]  # the CNN as it trains, and before
         assert unstrided["network"].endswith("time stride 1")
         assert strided["gflop_per_step"] < unstrided["gflop_per_step"]
-        stem2, stem1 = out["rows"][3], out["rows"][4]  # the grounding as it trains, and before
-        assert stem1["network"].endswith("stem stride 1")
-        assert stem2["gflop_per_step"] < stem1["gflop_per_step"]
+        stem2, coarse, stem1 = out["rows"][3:6]  # the grounding as it trains, coarse, before
+        assert coarse["network"].endswith("(coarse epoch)") and stem1["network"].endswith(
+            "stem stride 1")
+        assert coarse["gflop_per_step"] < stem2["gflop_per_step"] < stem1["gflop_per_step"]
         for row in out["rows"]:
             assert row["step_s"] > 0 and row["gflop_per_step"] > 0 and row["top_ops"]
             assert {"forward", "backward", "optimiser", "data"} <= set(row["phases_s"])
