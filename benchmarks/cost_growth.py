@@ -4,7 +4,8 @@
 
 * ``train-grounding``: seconds per epoch on data sets of 1x, 2x and 4x the demo's training
   scenes (every scene type's train count multiplied; val and test as the demo's), one epoch
-  each, default look, the demo's camera (256 px);
+  each, default look, the demo's camera (256 px; a one-epoch schedule has no coarse epoch,
+  so this is a full-size epoch, the dearer half of the default schedule's);
 * ``eval-offline --grounding-only``: seconds against the instructions scored (the test split of
   each data set, then its ``--bench`` sets of 2x and 4x the test split);
 * ``torchrun --nproc-per-node 2``: the speed-up of both training commands over one process on
