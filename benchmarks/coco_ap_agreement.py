@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from avgcli.annotations.cocoeval import coco_map
 from avgcli.grounding.data import load_scenes
-from avgcli.grounding.infer import score_scenes
+from avgcli.grounding.scores import score_scenes
 from avgcli.grounding.train import load_model
 from avgcli.manifest.io import Dataset
 from avgcli.pipeline.models import model_dir

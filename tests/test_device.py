@@ -93,8 +93,8 @@ def test_model_loaders_put_the_network_on_the_inference_device(
 ) -> None:
     """The loaders ask compute.current(); a network on another device gets its inputs there."""
     from avgcli import compute
-    from avgcli.grounding.infer import score_scenes
     from avgcli.grounding.model import GroundingConfig, GroundingNet
+    from avgcli.grounding.scores import score_scenes
     from avgcli.grounding.vocab import Vocab
 
     asked: list[bool] = []

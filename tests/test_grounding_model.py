@@ -196,7 +196,8 @@ def test_kmeans_anchors() -> None:
 
 def test_select_and_tra_rule() -> None:
     from avgcli.grounding.evaluate import instruction_correct
-    from avgcli.grounding.infer import SceneScores, select
+    from avgcli.grounding.infer import select
+    from avgcli.grounding.scores import SceneScores
 
     boxes = torch.tensor(
         [[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10], [0, 30, 30, 60.0], [60, 0, 70, 10]]

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from avgcli.grounding.height import FLOOR_FRACTION, height_floor, object_heights, table_plane
-from avgcli.grounding.infer import SceneScores, select
+from avgcli.grounding.infer import select
+from avgcli.grounding.scores import SceneScores
 
 CLASSES = ["bottle", "bowl", "sponge"]
 BOTTLE = (40.0, 40.0, 60.0, 60.0)  # a bottle's box, pixels

@@ -17,7 +17,8 @@ import torch
 from typer.testing import CliRunner
 
 from avgcli.errors import UsageError
-from avgcli.grounding.infer import Grounding, SceneScores, absent_message
+from avgcli.grounding.absent import absent_message
+from avgcli.grounding.infer import Grounding
 from avgcli.grounding.instructions import generate_for_scene, templates_for
 from avgcli.grounding.parse import InstructionRefused, parse_instruction
 from avgcli.grounding.phrasings import (
@@ -29,6 +30,7 @@ from avgcli.grounding.phrasings import (
     render,
 )
 from avgcli.grounding.realise import fill
+from avgcli.grounding.scores import SceneScores
 from avgcli.grounding.vocab import Vocab, tokenize
 from avgcli.manifest.io import Dataset
 from avgcli.manifest.paper import paper_manifest

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from avgcli.grounding.infer import SceneScores, select
+from avgcli.grounding.infer import select
 from avgcli.grounding.relations import fits, pick_related
+from avgcli.grounding.scores import SceneScores
 
 W = 256.0
 BOX = (100.0, 100.0, 140.0, 130.0)  # the landmark

@@ -109,7 +109,7 @@ def test_drawing_helpers_units_and_shapes() -> None:
 def test_grounder_outputs_region_attention_and_every_detection(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from avgcli.grounding import infer
+    from avgcli.grounding import infer, scores
     from avgcli.grounding.model import GroundingConfig, GroundingNet
     from avgcli.grounding.vocab import Vocab
     from avgcli.manifest.io import load_manifest
@@ -122,11 +122,11 @@ def test_grounder_outputs_region_attention_and_every_detection(
     net = GroundingNet(cfg).eval()
     boxes = torch.tensor([[4.0, 4, 20, 30], [30, 8, 44, 36], [10, 40, 40, 60]])
     fixed = (boxes, torch.tensor([0.9, 0.7, 0.8]), torch.tensor([0, 0, 1]))  # two bottles, a bowl
-    monkeypatch.setattr(infer, "detect", lambda head, raw, **kw: [fixed] * raw.shape[0])
+    monkeypatch.setattr(scores, "detect", lambda head, raw, **kw: [fixed] * raw.shape[0])
     text = "Find the bottle with the pill, put it in the red bowl."
     vocab = Vocab.build([text])
     img = torch.randint(0, 255, (1, 3, 64, 64), dtype=torch.uint8)
-    sc = infer.score_scenes(net, vocab, img, [[text, "the bottle"]])[0]
+    sc = scores.score_scenes(net, vocab, img, [[text, "the bottle"]])[0]
     assert sc.attention is not None and len(sc.attention) == 2
     assert sc.attention[0].shape == (3, cfg.heads, 4, 4)  # 64 px / stride 16
     assert torch.allclose(sc.attention[0].sum((-2, -1)), torch.ones(3, cfg.heads), atol=1e-5)

@@ -26,9 +26,10 @@ from avgcli.grounding.data import (
     load_scenes,
     scene_depths,
 )
-from avgcli.grounding.infer import SceneScores, score_scenes, select_parsed
+from avgcli.grounding.infer import select_parsed
 from avgcli.grounding.model import GroundingNet
 from avgcli.grounding.parse import InstructionRefused, bowl_colours, parse_instruction
+from avgcli.grounding.scores import SceneScores, score_scenes
 from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset

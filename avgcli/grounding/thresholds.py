@@ -31,7 +31,7 @@ import torch
 
 from avgcli.grounding.data import load_instructions, load_scenes, scene_depths
 from avgcli.grounding.height import height_floor, object_heights
-from avgcli.grounding.infer import SceneScores, score_scenes, select_parsed
+from avgcli.grounding.infer import select_parsed
 from avgcli.grounding.model import GroundingConfig, GroundingNet
 from avgcli.grounding.parse import (
     InstructionRefused,
@@ -39,6 +39,7 @@ from avgcli.grounding.parse import (
     bowl_colours,
     parse_instruction,
 )
+from avgcli.grounding.scores import SceneScores, score_scenes
 from avgcli.grounding.tra import reference_right
 from avgcli.grounding.vocab import Vocab
 from avgcli.manifest.io import Dataset

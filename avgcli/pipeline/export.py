@@ -125,7 +125,7 @@ class _Prelabeller:
     def __call__(self, rgb: np.ndarray, min_score: float) -> tuple[np.ndarray, np.ndarray, list]:
         import torch
 
-        from avgcli.grounding.infer import score_scenes
+        from avgcli.grounding.scores import score_scenes
 
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
         sc = score_scenes(self.net, self.vocab, img, [[]])[0]
