@@ -1,10 +1,12 @@
 """Does the audio model say "I don't know" to a contents it never heard? All 12 hold-outs.
 
     .venv/bin/python benchmarks/unknown_sounds.py -d DATASET [--pool DATASET/bench-seedS]
-        [--contents a,b,...] [--epochs 30] [--members 1] [--rate 0.05] [--json] [--out F]
+        [--contents a,b,...] [--recipe best] [--epochs 30] [--members 1] [--rate 0.05]
+        [--json] [--out F]
 
 For every contents (or those of ``--contents``) it trains a model without it
-(``avg train-audio --hold-out NAME``, into ``models/audio-unknown-NAME``; a finished one is
+(``avg train-audio --hold-out NAME``, into ``models/audio-unknown-NAME``, or
+``audio-unknown-RECIPE-NAME`` for another ``--recipe``; a finished one is
 reused, so the run resumes), then scores bottles of the pool (default: the data set's test
 split; a bench folder: all its clips) with the rule stored with the model: the share of the
 held-out contents' bottles called unknown, the share of the other contents' bottles called
@@ -33,6 +35,7 @@ def main() -> None:
     ap.add_argument("-d", "--dataset", type=Path, required=True)
     ap.add_argument("--pool", type=Path, default=None, help="a bench folder (all its clips)")
     ap.add_argument("--contents", default=None, help="comma-separated (default: all)")
+    ap.add_argument("--recipe", default="best", help="train-audio recipe of the hold-out models")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--members", type=int, default=1)
     ap.add_argument("--rate", type=float, default=0.05)
@@ -64,12 +67,13 @@ def main() -> None:
     val_clips = np.flatnonzero(data.splits == "val")
     rows: dict[str, dict] = {}
     for name in names:
-        folder = ds.root / "models" / f"audio-unknown-{name}"
+        tag = "" if a.recipe == "best" else f"{a.recipe}-"
+        folder = ds.root / "models" / f"audio-unknown-{tag}{name}"
         t0 = time.perf_counter()
         if not (folder / "config.json").is_file():
             run_train_audio(
                 TrainAudioConfig(
-                    dataset=ds.root, recipe="best", epochs=a.epochs, members=a.members,
+                    dataset=ds.root, recipe=a.recipe, epochs=a.epochs, members=a.members,
                     hold_out=name, out=folder.name, unknown_rate=a.rate,
                 )
             )  # fmt: skip
@@ -142,7 +146,7 @@ def main() -> None:
         "hold_outs": len(rows),
         "pool": str(pool_ds.root),
         "pool_bottles": len(np.unique(pool.groups[pool_clips])),
-        "recipe": {"name": "best", "epochs": a.epochs, "members": a.members},
+        "recipe": {"name": a.recipe, "epochs": a.epochs, "members": a.members},
         "rate": a.rate,
     }
     out = {"summary": summary, "hold_outs": rows}

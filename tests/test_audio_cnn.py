@@ -36,11 +36,11 @@ def test_logmel_features_have_two_maps_of_n_mels() -> None:
     assert FeatureSpec.from_json(spec.to_json()) == spec
 
 
-@pytest.mark.parametrize("stride", [1, 2])
-def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored(stride: int) -> None:
+@pytest.mark.parametrize(("stride", "pool"), [(1, "mean"), (2, "mean"), (2, "bands")])
+def test_spec_cnn_shapes_and_frames_past_the_length_are_ignored(stride: int, pool: str) -> None:
     torch.manual_seed(0)
     cfg = ModelConfig(n_features=2 * 16, n_classes=5, arch="cnn2d", n_maps=2, channels=4,
-                      time_stride=stride)  # fmt: skip
+                      time_stride=stride, freq_pool=pool)  # type: ignore[arg-type]  # fmt: skip
     net = SpecCNN(cfg).eval()
     x = torch.randn(3, 30, 32)
     lengths = torch.tensor([30, 17, 5])
@@ -73,6 +73,33 @@ def test_time_stride_halves_the_frames_and_old_models_keep_stride_one() -> None:
     assert seen == [34, 17]  # frames after block 3: ceil(134 / 4) and ceil(134 / 8)
     with pytest.raises(ValueError, match="time_stride 3"):
         SpecCNN(ModelConfig(**{**old, "time_stride": 3}))
+
+
+def test_band_pooling_keeps_where_in_frequency_and_old_models_average() -> None:
+    old = ModelConfig(n_features=2 * 64, n_classes=5, arch="cnn2d", n_maps=2, channels=4).to_json()
+    del old["freq_pool"]  # a model folder written before the field existed
+    assert ModelConfig.from_json(old).freq_pool == "mean"
+    torch.manual_seed(0)
+    mean = SpecCNN(ModelConfig.from_json(old)).eval()
+    bands = SpecCNN(ModelConfig(**{**old, "freq_pool": "bands"})).eval()
+    assert mean.head.in_features == 8 * 4 and bands.head.in_features == 8 * 4 * 8  # 64 / 8 bands
+    got: list[torch.Tensor] = []
+    for net in (mean, bands):
+        net.head.register_forward_pre_hook(lambda _m, inp: got.append(inp[0]))
+    # the same narrow-band burst, low (mel bands 8-15) or high (40-47) in the spectrum
+    x = torch.zeros(3, 40, 128)  # row 2 stays silent: the reference for distances
+    x[0, 10:30, 8:16] = x[0, 10:30, 64 + 8 : 64 + 16] = 1.0
+    x[1, 10:30, 40:48] = x[1, 10:30, 64 + 40 : 64 + 48] = 1.0
+    with torch.no_grad():
+        for net in (mean, bands):
+            net(x, torch.tensor([40, 40, 40]))
+    z_mean, z_bands = got
+    # averaged over frequency the two bursts look more alike (only the spectrum's edges
+    # tell them apart); kept per band they differ as much as a burst differs from silence
+    gap = lambda z: float((z[0] - z[1]).norm() / (z[0] - z[2]).norm())  # noqa: E731
+    assert gap(z_bands) > 1.0 and gap(z_bands) > 3 * gap(z_mean)  # 1.50 against 0.41
+    with pytest.raises(ValueError, match="freq_pool"):
+        SpecCNN(ModelConfig(**{**old, "freq_pool": "max"}))  # type: ignore[arg-type]
 
 
 def test_inference_batch_is_small_for_the_cnn_and_does_not_change_the_answers() -> None:

@@ -256,6 +256,24 @@ def test_ensemble_recipe_saves_and_loads(tiny: Dataset, monkeypatch: pytest.Monk
     assert probs.shape == (1, 3) and np.isclose(probs.sum(), 1)
 
 
+def test_band_recipe_trains_a_band_network_that_loads_as_it_was(
+    tiny: Dataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dataclasses
+
+    from avgcli.audio import recipes
+
+    bands = recipes.get_recipe("best-bands")
+    assert bands.freq_pool == "bands" and recipes.get_recipe("best").freq_pool == "mean"
+    assert dataclasses.replace(bands, name="best", freq_pool="mean") == recipes.RECIPES["best"]
+    small = dataclasses.replace(bands, name="bands-small", members=1, epochs=2)
+    monkeypatch.setitem(recipes.RECIPES, "bands-small", small)
+    out = _train(tiny.root, "--recipe", "bands-small", "--out", "bands")
+    clf = AudioClassifier.load(out["model_dir"])
+    assert clf.model.cfg.freq_pool == "bands"
+    assert clf.model.head.in_features == 8 * 16 * 8  # 64 mel bands / 8 after three blocks
+
+
 @pytest.mark.parametrize("layers", [1, 2])
 def test_padded_bigru_equals_packed_nn_gru(layers: int) -> None:
     """BiGRU on a padded batch gives the numbers of nn.GRU(bidirectional) on a packed one, and

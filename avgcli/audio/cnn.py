@@ -20,6 +20,10 @@ neighbours in both directions; MFCCs spread a narrow-band burst over all coeffic
     z = [masked mean_t e, masked max_t e]                 (B, 8C)
     logits = W · dropout(z) + b
 
+Averaging over frequency makes the features blind to *where* a pattern lies in the spectrum
+(a knock at 400 Hz and the same knock at 1.1 kHz pool alike); ``freq_pool="bands"`` (the
+``best-bands`` recipe) keeps the bands.
+
 ``s`` is ``time_stride``: 2 in the ``best`` recipe, so that every layer after the first runs
 on half the frames (30 ms apart instead of the front end's 15 ms hop) and a training step
 costs half (docs/results.md); models trained with 1 (earlier releases) load as they were.
@@ -61,7 +65,10 @@ class SpecCNN(nn.Module):
         self.block2 = nn.Sequential(*_conv(c, 2 * c), *_conv(2 * c, 2 * c))
         self.block3 = nn.Sequential(*_conv(2 * c, 4 * c), *_conv(4 * c, 4 * c))
         self.drop = nn.Dropout(cfg.dropout)
-        self.head = nn.Linear(8 * c, cfg.n_classes)
+        if cfg.freq_pool not in ("mean", "bands"):
+            raise ValueError(f"freq_pool {cfg.freq_pool!r} is not 'mean' or 'bands'")
+        bands = -(-self.n_mels // 8) if cfg.freq_pool == "bands" else 1  # ceil(F/8)
+        self.head = nn.Linear(8 * c * bands, cfg.n_classes)
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -73,7 +80,11 @@ class SpecCNN(nn.Module):
         h = h.contiguous(memory_format=torch.channels_last)
         h = F.avg_pool2d(self.block1(h), 2, ceil_mode=True)
         h = F.avg_pool2d(self.block2(h), 2, ceil_mode=True)
-        e = self.block3(h).mean(dim=2)  # (B, 4C, T')
+        h = self.block3(h)  # (B, 4C, F/8, T')
+        if self.cfg.freq_pool == "bands":  # keep where in frequency: (B, 4C * F/8, T')
+            e = h.reshape(B, -1, h.shape[3])
+        else:
+            e = h.mean(dim=2)  # (B, 4C, T')
         t_out = e.shape[2]
         s = self.cfg.time_stride
         valid = torch.clamp((lengths + 4 * s - 1) // (4 * s), 1, t_out)  # after stride and pools

@@ -28,6 +28,8 @@ class ModelConfig:
     n_maps: int = 1  # cnn2d: spectrogram maps side by side in a frame
     channels: int = 16  # cnn2d: width of the first conv block
     time_stride: int = 1  # cnn2d: stride over frames of the first convolution (1 or 2)
+    #: cnn2d: ``mean`` averages the last block over frequency; ``bands`` keeps its bands
+    freq_pool: Literal["mean", "bands"] = "mean"
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -15,6 +15,10 @@ spectrogram augmentation (time shift, band masking, gain), a one-cycle learning 
 epochs, an ensemble of three seeds (mean posterior), and posterior fusion (sum of
 log-probabilities) of the four clips.
 
+``best-bands`` is ``best`` with the network's last block kept per frequency band
+(``freq_pool="bands"``) instead of averaged over frequency: where in the spectrum a sound
+lies reaches the output layer. Measured, not adopted (docs/audio.md).
+
 ``best-gru`` is the earlier best recipe, kept for comparison: MFCC + deltas, a 1-D CNN front
 end before the Bi-GRU, feature-space augmentation, two copies of every training clip with the
 arm's ego-noise mixed in (:mod:`avgcli.audio.augment`), early stopping.
@@ -43,6 +47,7 @@ class Recipe:
     model: Literal["bigru", "cnn2d"] = "bigru"
     channels: int = 16  # cnn2d: width of the first conv block
     time_stride: int = 1  # cnn2d: stride over frames of the first convolution
+    freq_pool: Literal["mean", "bands"] = "mean"  # cnn2d: pooling of the last block over frequency
     frontend: Literal["none", "cnn"] = "none"
     pooling: Literal["last", "meanmax"] = "last"
     lr: float = 1e-3
@@ -61,28 +66,32 @@ class Recipe:
         return asdict(self)
 
 
+_BEST = Recipe(
+    name="best",
+    features="logmel",
+    n_mels=64,
+    floor=True,
+    gate=False,
+    model="cnn2d",
+    channels=16,
+    time_stride=2,
+    dropout=0.3,
+    lr=2e-3,
+    schedule="onecycle",
+    weight_decay=1e-3,
+    epochs=60,
+    patience=60,  # no early stop: keep the best validation epoch of the whole cycle
+    label_smoothing=0.05,
+    augment=True,
+    decision="fusion",
+    members=3,
+)
+
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(name="paper"),
-    "best": Recipe(
-        name="best",
-        features="logmel",
-        n_mels=64,
-        floor=True,
-        gate=False,
-        model="cnn2d",
-        channels=16,
-        time_stride=2,
-        dropout=0.3,
-        lr=2e-3,
-        schedule="onecycle",
-        weight_decay=1e-3,
-        epochs=60,
-        patience=60,  # no early stop: keep the best validation epoch of the whole cycle
-        label_smoothing=0.05,
-        augment=True,
-        decision="fusion",
-        members=3,
-    ),
+    "best": _BEST,
+    # ``best`` with the last block's frequency bands kept instead of averaged (docs/audio.md)
+    "best-bands": replace(_BEST, name="best-bands", freq_pool="bands"),
     "best-gru": Recipe(
         name="best-gru",
         deltas=True,

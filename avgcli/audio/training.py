@@ -240,6 +240,7 @@ def fit(job: FitJob) -> FitResult:
     torch.manual_seed(stable_seed(seed, "init"))
     model = build_one(cfg)
     if job.init is not None:
+        freq_pool=recipe.freq_pool,
         model.load_state_dict(job.init[0])
     model = model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)

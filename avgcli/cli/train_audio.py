@@ -27,8 +27,9 @@ def command(
         str,
         typer.Option(
             "--recipe",
-            help="paper (the paper's method), best (ours: a log-mel CNN) or best-gru "
-            "(our earlier Bi-GRU recipe).",
+            help="paper (the paper's method), best (ours: a log-mel CNN), best-bands (best "
+            "keeping where in frequency; run-task/eval-offline use it with --model) or "
+            "best-gru (our earlier Bi-GRU recipe).",
         ),
     ] = "best",
     epochs: Annotated[
