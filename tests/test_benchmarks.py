@@ -25,6 +25,7 @@ BENCH = REPO / "benchmarks"
 SCRIPTS: dict[str, list[str]] = {
     "audio.py": ["--tiny"],
     "audio_misses.py": ["-d", "{sds}"],
+    "audio_sessions.py": ["-d", "{sds}", "--json"],
     "calibrate_twin.py": ["--trials", "1", "--poses", "8", "--methods", "park"],
     "coco_ap_agreement.py": ["-d", "{gds}"],
     "decision_latency.py": ["-d", "{sds}", "--scene", "3", "--bottles", "2", "3",
