@@ -25,7 +25,7 @@ BENCH = REPO / "benchmarks"
 SCRIPTS: dict[str, list[str]] = {
     "audio.py": ["--tiny"],
     "audio_misses.py": ["-d", "{sds}"],
-    "audio_sessions.py": ["-d", "{sds}", "--json"],
+    "audio_sessions.py": ["-d", "{sds}", "--json"],  # every bottle in exactly one session
     "calibrate_twin.py": ["--trials", "1", "--poses", "8", "--methods", "park"],
     "coco_ap_agreement.py": ["-d", "{gds}"],
     "decision_latency.py": ["-d", "{sds}", "--scene", "3", "--bottles", "2", "3",
@@ -102,6 +102,13 @@ def test_benchmark_runs_at_tiny_size(script: str, tmp_path: Path) -> None:
         for row in out["rows"]:
             assert row["step_s"] > 0 and row["gflop_per_step"] > 0 and row["top_ops"]
             assert {"forward", "backward", "optimiser", "data"} <= set(row["phases_s"])
+    elif script == "audio_sessions.py":
+        rows = json.loads(r.stdout)["rows"]
+        assert rows and all(
+            v["below"]["bottles"] + v["above"]["bottles"] == v["bottles"] >= 1
+            and v["right"] == v["below"]["right"] + v["above"]["right"]
+            for v in rows.values()
+        )
     elif script.startswith("coco_"):
         out = json.loads(r.stdout)  # these print one JSON object
         assert isinstance(out, dict) and len(out) >= 2
