@@ -36,6 +36,8 @@ def main() -> None:
     ap.add_argument("--contents", default=None)
     ap.add_argument("--takes", default="2,5,10,20")
     ap.add_argument("--epochs", type=int, default=30, help="of the reference and start models")
+    ap.add_argument("--body-lr", type=float, default=None,
+                    help="share of the enrolment rate below the output layer (default: avg's)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
@@ -47,13 +49,15 @@ def main() -> None:
     from avgcli.audio.cache import cached_features
     from avgcli.audio.classifier import AudioClassifier
     from avgcli.audio.decision import decide
-    from avgcli.audio.enrol import balance, check_start, start_recipe, start_weights
+    from avgcli.audio.enrol import ENROL, check_start, enrolment_job, start_recipe, start_weights
     from avgcli.audio.table import load_audio
     from avgcli.audio.training import fit_ensemble, prepare_fit
     from avgcli.manifest.io import Dataset
     from avgcli.pipeline.eval_audio import clip_probs_for
     from avgcli.pipeline.train_audio import TrainAudioConfig, feature_spec, run_train_audio
 
+    if a.body_lr is not None:
+        ENROL["body_lr_factor"] = a.body_lr
     ds = Dataset.open(a.dataset)
     pool_ds = Dataset.open(a.pool) if a.pool else ds
     data, pool = load_audio(ds), load_audio(pool_ds)
@@ -101,8 +105,7 @@ def main() -> None:
             job = prepare_fit(units, owner, data, recipe, spec, 0,
                               np.concatenate([train_other, chosen]), val_other,
                               norm=start.norm, init=start_weights(start, data.classes))  # fmt: skip
-            job.train = balance(job.train, [xi])
-            job.keep_last = True  # as train-audio --init-from does
+            enrolment_job(job, [xi])  # as train-audio --init-from does
             res = fit_ensemble(job)
             secs = time.perf_counter() - t0
             clf = AudioClassifier(res.model.cpu(), spec, start.norm, data.classes,

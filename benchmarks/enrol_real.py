@@ -45,6 +45,8 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=None, help="of the start and reference models")
     ap.add_argument("--contents", default=None, help="held-out contents (default: every one)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--body-lr", type=float, default=None,
+                    help="share of the enrolment rate below the output layer (default: avg's)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
@@ -56,7 +58,7 @@ def main() -> None:
     from avgcli.audio.cache import cached_features
     from avgcli.audio.classifier import AudioClassifier, clip_probabilities, unit_probabilities
     from avgcli.audio.decision import decide
-    from avgcli.audio.enrol import balance, start_recipe, start_weights
+    from avgcli.audio.enrol import ENROL, enrolment_job, start_recipe, start_weights
     from avgcli.audio.recipes import get_recipe
     from avgcli.audio.splits import assign_folds
     from avgcli.audio.table import load_audio
@@ -65,6 +67,8 @@ def main() -> None:
     from avgcli.pipeline.train_audio import feature_spec, hold_out
     from avgcli.seeding import stable_seed
 
+    if a.body_lr is not None:
+        ENROL["body_lr_factor"] = a.body_lr
     ds = Dataset.open(a.dataset)
     data = load_audio(ds)
     recipe = get_recipe("best", a.epochs, a.members)
@@ -120,8 +124,7 @@ def main() -> None:
             e_job = prepare_fit(units, owner, data, start_recipe(start, None), spec, fseed, train,
                                 others_val, norm=start.norm,
                                 init=start_weights(start, data.classes))  # fmt: skip
-            e_job.train = balance(e_job.train, [xi])
-            e_job.keep_last = True
+            enrolment_job(e_job, [xi])
             enrolled = fit_ensemble(e_job)
             seconds[x] += time.perf_counter() - t0
             e_pred = predictions(enrolled.model, e_job.norm, data, units, owner, test)

@@ -112,6 +112,29 @@ def test_start_weights_keep_known_rows_and_open_a_new_one(tiny: Dataset) -> None
     assert norm == json.loads((folder / "normalisation.json").read_text())  # the start's
 
 
+@pytest.mark.parametrize("share", [0.0, 1.0])
+def test_enrolment_trains_the_layers_below_the_output_at_the_schedules_share(
+    tiny: Dataset, share: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from avgcli.audio import enrol
+
+    r = runner.invoke(app, ["train-audio", "-d", str(tiny.root), "--recipe", "paper", "--epochs",
+                            "2", "--hold-out", "rice", "--out", "no-rice", "--json"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    folder = Path(cli_json(r.stdout)["model_dir"])
+    monkeypatch.setitem(enrol.ENROL, "body_lr_factor", share)
+    r = runner.invoke(app, ["train-audio", "-d", str(tiny.root), "--init-from", str(folder),
+                            "--epochs", "2", "--out", f"enrolled-{share}", "--json"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    before = AudioClassifier.load(folder).model.state_dict()
+    after = AudioClassifier.load(Path(cli_json(r.stdout)["model_dir"])).model.state_dict()
+    body = [k for k in before if not k.startswith("head.")]
+    assert body and after["head.weight"].shape[0] == 3
+    assert not torch.equal(after["head.weight"][:2], before["head.weight"])  # the output learns
+    unchanged = all(torch.equal(before[k], after[k]) for k in body)
+    assert unchanged == (share == 0.0)  # at share 0 the features stay the start model's
+
+
 def test_init_from_refusals(tiny: Dataset, tmp_path: Path) -> None:
     d = str(tiny.root)
     g = tmp_path / "grounding"

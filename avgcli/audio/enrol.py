@@ -27,11 +27,12 @@ import torch
 from avgcli.audio.classifier import AudioClassifier
 from avgcli.audio.frontend import FeatureSpec
 from avgcli.audio.recipes import Recipe
-from avgcli.audio.training import Units
+from avgcli.audio.training import FitJob, Units
 from avgcli.errors import UsageError
 
-#: Enrolment schedule: epochs, and the peak learning rate as a share of the recipe's.
-ENROL: dict[str, Any] = {"epochs": 15, "lr_factor": 0.5}
+#: Enrolment schedule: epochs, the peak learning rate as a share of the recipe's, and the
+#: share of that rate for every layer below the output layer.
+ENROL: dict[str, Any] = {"epochs": 15, "lr_factor": 0.5, "body_lr_factor": 1.0}
 
 
 def load_start(folder: Path) -> AudioClassifier:
@@ -108,6 +109,16 @@ def balance(train: Units, new: list[int]) -> Units:
         owner.append(train.owner[extra])
         labels.append(train.labels[extra])
     return Units(feats, np.concatenate(owner), np.concatenate(labels))
+
+
+def enrolment_job(job: FitJob, new: list[int]) -> FitJob:
+    """``job`` as ``train-audio --init-from`` runs it: the new classes ``new`` balanced in
+    (:func:`balance`), the last epoch kept, the layers below the output at the schedule's
+    share of the rate. Changes ``job`` in place and returns it."""
+    job.train = balance(job.train, new)
+    job.keep_last = True
+    job.body_lr = float(ENROL["body_lr_factor"])
+    return job
 
 
 def start_weights(start: AudioClassifier, classes: list[str]) -> list[dict[str, torch.Tensor]]:

@@ -20,6 +20,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -157,6 +158,9 @@ class FitJob:
     #: keep the last epoch, not the best validation one (enrolment: the validation split may
     #: hold none of the new contents, so its best epoch can be one that has not learnt it)
     keep_last: bool = False
+    #: the peak rate of every parameter outside the output layer (``head``), as a share of
+    #: the recipe's (enrolment: a smaller share keeps the features the known contents use)
+    body_lr: float = 1.0
 
 
 def prepare_fit(
@@ -236,21 +240,30 @@ def fit(job: FitJob) -> FitResult:
         n_maps=maps,
         channels=recipe.channels,
         time_stride=recipe.time_stride,
+        freq_pool=recipe.freq_pool,
     )
     torch.manual_seed(stable_seed(seed, "init"))
     model = build_one(cfg)
     if job.init is not None:
-        freq_pool=recipe.freq_pool,
         model.load_state_dict(job.init[0])
     model = model.to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+    groups: list[dict[str, Any]] = [{"params": list(model.parameters()), "lr": recipe.lr}]
+    if job.body_lr != 1.0:  # two groups only then, so a checkpoint of one group resumes
+        named = list(model.named_parameters())
+        groups = [
+            {"params": [p for n, p in named if not n.startswith("head.")],
+             "lr": recipe.lr * job.body_lr},
+            {"params": [p for n, p in named if n.startswith("head.")], "lr": recipe.lr},
+        ]  # fmt: skip
+    peaks = [float(g["lr"]) for g in groups]
+    opt = torch.optim.AdamW(groups, weight_decay=recipe.weight_decay)
     n = len(train.feats)
     big = recipe.batch_size * info.world_size
     sched = None
     if recipe.schedule == "onecycle":  # warm up, then anneal over exactly the planned steps
         steps = sum(1 for s in range(0, n, big) if min(big, n - s) >= info.world_size)
         sched = torch.optim.lr_scheduler.OneCycleLR(
-            opt, max_lr=recipe.lr, total_steps=max(1, recipe.epochs * steps)
+            opt, max_lr=peaks, total_steps=max(1, recipe.epochs * steps)
         )
     start_epoch, best_val, best_loss, best_epoch, bad = 0, -1.0, float("inf"), -1, 0
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}

@@ -206,11 +206,9 @@ def run_train_audio(cfg: TrainAudioConfig, progress: Progress | None = None) -> 
             init=init,
         )
         if start is not None:  # the few takes of a new contents weigh in like the others'
-            from avgcli.audio.enrol import balance
+            from avgcli.audio.enrol import enrolment_job
 
-            new = [i for i, c in enumerate(data.classes) if c not in start.classes]
-            job.train = balance(job.train, new)
-            job.keep_last = True
+            enrolment_job(job, [i for i, c in enumerate(data.classes) if c not in start.classes])
         train_u = job.train
         norm = job.norm
         res = fit_ensemble(job)
