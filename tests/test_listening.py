@@ -314,3 +314,40 @@ def test_eval_offline_compare_reports_listening_and_calibration(sim_system: Path
     for png in ("listening_curve.png", "reliability.png"):
         assert (rep / png).stat().st_size > 0
     assert "Listening" in (rep / "report.md").read_text()
+
+
+def test_ours_takes_the_active_best_model_and_never_a_held_out_one(sim_system: Path,
+                                                                   tmp_path: Path) -> None:
+    """A benchmark that trains 'best' models beside the demo's (a hold-out one, a smaller full
+    one) must not change which model 'ours' listens with."""
+    import shutil
+    from datetime import UTC, datetime, timedelta
+
+    from avgcli.manifest.io import Dataset
+    from avgcli.pipeline.systems import latest_of_recipe, pick_system
+
+    from .conftest import copy_system
+
+    root = copy_system(sim_system, tmp_path)
+    ds = Dataset.open(root)
+    key, folder = latest_of_recipe(ds, "best") or ("", Path())
+    assert ds.manifest.active_models["audio"] == key
+    entry = ds.manifest.models[key]
+    later = datetime.now(UTC) + timedelta(hours=1)
+    for name, held_out in (("audio-small", None), ("audio-unknown-x", "x")):
+        shutil.copytree(folder, root / "models" / name)
+        if held_out:
+            cfg = json.loads((root / "models" / name / "config.json").read_text())
+            (root / "models" / name / "config.json").write_text(
+                json.dumps({**cfg, "held_out": held_out}))
+        with ds.transaction() as m:
+            m.models[name] = entry.model_copy(update={"path": f"models/{name}", "created": later})
+        later += timedelta(hours=1)
+    ds = Dataset.open(root)
+    assert latest_of_recipe(ds, "best") == (key, folder)  # the active one, though older
+    assert pick_system(ds, "ours", None, "--model").chosen_by == "active 'best' model"
+    with ds.transaction() as m:  # another recipe active: the newest best, never the hold-out
+        m.active_models["audio"] = next(k for k in m.models if k.startswith("audio-paper"))
+    ds = Dataset.open(root)
+    found = latest_of_recipe(ds, "best")
+    assert found is not None and found[0] == "audio-small"

@@ -169,7 +169,7 @@ def command(
         typer.Option(
             "--audio-model",
             help="Audio model key or folder (default: active; with --compare: ours, default "
-            "the newest best-recipe model).",
+            "the active best-recipe model, else the newest).",
         ),
     ] = None,
     paper_model: Annotated[

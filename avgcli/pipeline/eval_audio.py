@@ -5,8 +5,9 @@ Rows are the contents and their Average (the mean of the rows, as in the paper);
 paper: majority vote) — and one column per action, where only that action's clip decides.
 Accuracies are fractions in [0, 1].
 
-``--compare`` evaluates the paper-recipe and the best-recipe models of the data set (the
-newest of each, or ``--paper-model`` / ``--model``) on the same split side by side.
+``--compare`` evaluates the paper-recipe and the best-recipe models of the data set (of each
+recipe the active model, else the newest, never a ``--hold-out`` one; or ``--paper-model`` /
+``--model``) on the same split side by side.
 """
 
 from __future__ import annotations
@@ -288,8 +289,9 @@ def _latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
 
 
 def audio_models(ds: Dataset, cfg: EvalAudioConfig) -> dict[str, tuple[str, Path]]:
-    """label -> (model name, folder): with ``cfg.compare`` "paper" and "best" (the newest of
-    each recipe, or ``--paper-model`` / ``--model``), else the one model ``cfg.model``."""
+    """label -> (model name, folder): with ``cfg.compare`` "paper" and "best" (of each
+    recipe the active or the newest model, :func:`latest_of_recipe`; or ``--paper-model`` /
+    ``--model``), else the one model ``cfg.model``."""
     from avgcli.pipeline.models import resolve
 
     if not cfg.compare:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from avgcli.errors import UsageError
 from avgcli.manifest.io import Dataset
@@ -53,26 +54,40 @@ def model_dir(
     return resolve(ds, kind, ref, flag)[1]
 
 
-def recipe_of(folder: Path) -> str | None:
-    """The training recipe's name recorded in a model folder's ``config.json`` (or None)."""
+def _config(folder: Path) -> dict[str, Any]:
     import json
 
     try:
         cfg = json.loads((folder / "config.json").read_text())
     except (OSError, ValueError):
-        return None
+        return {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
+def recipe_of(folder: Path) -> str | None:
+    """The training recipe's name recorded in a model folder's ``config.json`` (or None)."""
+    cfg = _config(folder)
     name = cfg.get("recipe", {}).get("name") if isinstance(cfg.get("recipe"), dict) else None
     return str(name) if name is not None else None
 
 
 def latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
-    """``(key, folder)`` of the newest audio model of the data set trained with ``recipe``."""
+    """``(key, folder)`` of the audio model of the data set trained with ``recipe``: the active
+    audio model when it is one, else the newest. A model trained without one contents
+    (``train-audio --hold-out``, as the unknown-sound and enrolment benchmarks train them) is
+    never chosen: it cannot name every contents of the data set."""
+    active = ds.manifest.active_models.get("audio")
     best: tuple[str, Path] | None = None
     stamp = None
     for key, entry in ds.manifest.models.items():
         if entry.kind != "audio":
             continue
         folder = ds.path(entry.path)
-        if recipe_of(folder) == recipe and (stamp is None or entry.created > stamp):
+        cfg = _config(folder)
+        if recipe_of(folder) != recipe or cfg.get("held_out"):
+            continue
+        if key == active:
+            return key, folder
+        if stamp is None or entry.created > stamp:
             best, stamp = (key, folder), entry.created
     return best

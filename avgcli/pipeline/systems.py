@@ -11,9 +11,10 @@ A *system* is an audio model plus the policy that listens with it:
   the paper's system and the baseline take the network's own choice.
 
 Which model each system uses: the flag (``--paper-model``; ``--model`` in eval-offline,
-``--audio-model`` in run-task) where given, else the data set's newest model trained with that
-recipe (``manifest.models``; `make demo` trains ``audio-paper`` and ``audio-best``). The
-output names the model each system used and how it was chosen.
+``--audio-model`` in run-task) where given, else the data set's model trained with that
+recipe: the active audio model when it is one, else the newest, never one trained with
+``--hold-out`` (``manifest.models``; `make demo` trains ``audio-paper`` and ``audio-best``).
+The output names the model each system used and how it was chosen.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def _system(ds: Dataset, name: str, ref: str | Path | None, flag: str) -> System
             f"--compare needs a {recipe!r}-recipe audio model for the {name!r} system; train it "
             f"with `avg train-audio --dataset {ds.root} --recipe {recipe}` or pass {flag}"
         )
-    return System(name, policy, method, found[0], found[1], f"newest {recipe!r} model")
+    how = "active" if found[0] == ds.manifest.active_models.get("audio") else "newest"
+    return System(name, policy, method, found[0], found[1], f"{how} {recipe!r} model")
 
 
 def pick_systems(
