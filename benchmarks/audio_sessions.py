@@ -42,6 +42,8 @@ def session_level_db(contents: str, fill: float, preset: str) -> float:
     )
 
     bottle_rng = np.random.default_rng(bottle_state_seed(contents, fill))
+    # The take's own generator draws only the per-action tilt and vigour, which this level
+    # does not use; any seed gives the same SNR offset and microphone distance.
     v = draw_variation(CONTENTS[contents], PRESETS[preset], bottle_rng, np.random.default_rng(0))
     return float(v.snr_offset_db - 20.0 * np.log10(v.mic_distance_m / NOMINAL_MIC_DISTANCE_M))
 

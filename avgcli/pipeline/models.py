@@ -64,11 +64,14 @@ def _config(folder: Path) -> dict[str, Any]:
     return cfg if isinstance(cfg, dict) else {}
 
 
-def recipe_of(folder: Path) -> str | None:
-    """The training recipe's name recorded in a model folder's ``config.json`` (or None)."""
-    cfg = _config(folder)
+def _recipe_name(cfg: dict[str, Any]) -> str | None:
     name = cfg.get("recipe", {}).get("name") if isinstance(cfg.get("recipe"), dict) else None
     return str(name) if name is not None else None
+
+
+def recipe_of(folder: Path) -> str | None:
+    """The training recipe's name recorded in a model folder's ``config.json`` (or None)."""
+    return _recipe_name(_config(folder))
 
 
 def latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
@@ -83,8 +86,8 @@ def latest_of_recipe(ds: Dataset, recipe: str) -> tuple[str, Path] | None:
         if entry.kind != "audio":
             continue
         folder = ds.path(entry.path)
-        cfg = _config(folder)
-        if recipe_of(folder) != recipe or cfg.get("held_out"):
+        cfg = _config(folder)  # one read per model: its recipe and whether it held one out
+        if _recipe_name(cfg) != recipe or cfg.get("held_out"):
             continue
         if key == active:
             return key, folder
